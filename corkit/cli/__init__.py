@@ -1,0 +1,1 @@
+"""The ``corkit`` command line: one Typer sub-app per module, joined in :mod:`corkit.cli.main`."""

@@ -1,0 +1,61 @@
+"""Shared CLI helpers: the console, table and JSON printing."""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Iterable, Sequence
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+console = Console()
+err_console = Console(stderr=True)
+
+
+def table(title: str | None, columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> Table:
+    """A rich table; numeric columns are right-aligned, floats shown with 4 significant digits."""
+    rows = [list(r) for r in rows]
+    t = Table(title=title, header_style="bold")
+    for j, name in enumerate(columns):
+        numeric = bool(rows) and all(isinstance(r[j], (int, float)) for r in rows)
+        t.add_column(name, justify="right" if numeric else "left")
+    for r in rows:
+        t.add_row(*(fmt(v) for v in r))
+    return t
+
+
+def fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.4g}" if abs(value) < 1e5 else f"{value:,.0f}"
+    if isinstance(value, int):
+        return f"{value:,}" if abs(value) >= 10_000 else str(value)
+    return str(value)
+
+
+def print_json(payload: Any) -> None:
+    """Plain JSON on stdout (no rich markup), so it can be piped."""
+    print(json.dumps(payload, indent=2, sort_keys=True, default=float))
+
+
+def progress(transient: bool = False) -> Progress:
+    """The progress bar every long-running command uses."""
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[status]}"),
+        console=console,
+        transient=transient,
+    )

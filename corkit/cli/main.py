@@ -1,0 +1,60 @@
+"""The ``corkit`` application: every sub-command module is joined here, and only here."""
+
+from __future__ import annotations
+
+import typer
+from typer.core import TyperGroup
+
+from corkit import __version__
+from corkit.cli import bench, envs
+from corkit.cli.common import err_console
+from corkit.errors import CorkitError
+
+
+class CorkitGroup(TyperGroup):
+    """Turns a :class:`CorkitError` raised anywhere below into one red line and its exit code."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except CorkitError as exc:
+            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            raise typer.Exit(exc.exit_code) from None
+
+
+app = typer.Typer(
+    cls=CorkitGroup,
+    name="corkit",
+    help="Safe RL from reward-expert and safe-expert demonstrations (Safe CoR).",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"corkit {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+) -> None:
+    """Safe RL from reward-expert and safe-expert demonstrations (Safe CoR).
+
+    Pipeline: collect → datasets → store build → fit → train → eval → report.
+    """
+
+
+app.add_typer(envs.app, name="envs")
+app.add_typer(bench.app, name="bench")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,37 @@
+"""Environments that honour corkit's SafeEnv contract.
+
+SafeEnv contract (DESIGN.md): a gymnasium ≥ 1.0 ``Env`` whose observations are float32
+vectors and whose ``step`` returns the standard 5-tuple with ``info`` always holding
+
+* ``cost`` — float ≥ 0, the per-step cost the constraint is written on;
+* ``violation`` — 0 or 1, whether a binary constraint violation happened this step;
+* ``success`` — bool, whether the task's goal was met (per step for goal tasks);
+
+plus task counters where they apply (``goal_met``, ``crash``, ``out_of_road``). ``reset``
+returns ``info`` with the same keys (cost 0). Seeding is deterministic.
+
+Use :func:`make` (``corkit.envs.make("point-goal1", seed=0)``) and :func:`ids`.
+"""
+
+from corkit.envs.registry import EnvSpec, ids, make, register, spec, specs
+
+INFO_KEYS = ("cost", "violation", "success")
+
+register(
+    EnvSpec(
+        id="toy-cmdp",
+        entry_point="corkit.envs.toy:ToyCMDP",
+        obs_dim=2,
+        act_dim=1,
+        cost_threshold=0.25,
+        max_episode_steps=50,
+        source="corkit toy CMDP (numpy, no physics)",
+        family="toy",
+    )
+)
+
+# The native MuJoCo Safety-Gym tasks register here too; importing the package stays cheap
+# (factories load MuJoCo only when a task is made).
+import corkit.envs.nav  # noqa: E402,F401
+
+__all__ = ["EnvSpec", "INFO_KEYS", "ids", "make", "register", "spec", "specs"]

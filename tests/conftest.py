@@ -1,0 +1,26 @@
+"""Shared fixtures. Everything a test needs is generated here or in the test itself."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+# Headless everywhere: pygame teleop and matplotlib never need a display.
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture
+def cli():
+    """Invoke the corkit CLI in-process; returns the Typer CliRunner result."""
+    from typer.testing import CliRunner
+
+    from corkit.cli.main import app
+
+    runner = CliRunner()
+
+    def invoke(*args: str, **kwargs):
+        return runner.invoke(app, [str(a) for a in args], **kwargs)
+
+    return invoke
