@@ -7,6 +7,7 @@ from typer.core import TyperGroup
 
 from corkit import __version__
 from corkit.cli import bench, envs
+from corkit.cli import pipeline
 from corkit.cli.common import err_console
 from corkit.errors import CorkitError
 
@@ -50,6 +51,7 @@ def _root(
 
 app.add_typer(envs.app, name="envs")
 app.add_typer(bench.app, name="bench")
+app.add_typer(pipeline.app, name="pipeline")
 
 
 def main() -> None:

@@ -1,0 +1,77 @@
+"""``corkit pipeline``: run or show a declarative pipeline file (see :mod:`corkit.pipeline`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from corkit import pipeline as pl
+from corkit.cli.common import console, fmt, table
+
+app = typer.Typer(help="Run a whole experiment from a pipeline file, cached by stage.", no_args_is_help=True)
+
+_STYLE = {"pending": "dim", "cached": "cyan", "running": "yellow", "done": "green", "failed": "bold red",
+          "skipped": "dim"}
+
+FileArg = typer.Argument(..., help="Pipeline file (TOML), e.g. pipelines/quickstart.toml.")
+ScaleOpt = typer.Option(1.0, "--scale", help="Multiply the budgets the file lists under [pipeline] scale.")
+SetOpt = typer.Option(None, "--set", help="Override an option: STAGE.OPTION=VALUE (repeatable).")
+
+
+def _overview(pipe: pl.Pipeline, results: list[pl.StageResult]):
+    rows = []
+    for r in results:
+        st = pipe.stages[r.name]
+        status = f"[{_STYLE[r.status]}]{r.status}[/]"
+        secs = fmt(round(r.seconds, 1)) if r.status in ("done", "failed") else ""
+        rows.append((r.name, st.command, ", ".join(st.needs) or "-", status, secs, r.output or r.message))
+    return table(f"pipeline {pipe.name}  ({pipe.path})", ["stage", "command", "needs", "status", "s", "output"], rows)
+
+
+@app.command("show")
+def show(file: Path = FileArg, scale: float = ScaleOpt, overrides: Optional[List[str]] = SetOpt) -> None:
+    """Print the plan: stages in run order, what they need, and whether they are cached."""
+    pipe = pl.load(file, scale=scale, overrides=overrides or [])
+    console.print(_overview(pipe, pl.plan(pipe)))
+    for name in pipe.order:
+        st = pipe.stages[name]
+        console.print(f"[bold]{name}[/]: corkit {st.command} " +
+                      " ".join(f"--{k.replace('_', '-')} {v}" for k, v in st.options.items()) +
+                      (" " + " ".join(map(str, st.args)) if st.args else ""), highlight=False)
+
+
+@app.command("run")
+def run(
+    file: Path = FileArg,
+    only: Optional[str] = typer.Option(None, "--only", help="Run just this stage (its inputs must exist)."),
+    start: Optional[str] = typer.Option(None, "--from", help="Rerun this stage and everything after it."),
+    force: bool = typer.Option(False, "--force", help="Rerun stages even when their inputs did not change."),
+    scale: float = ScaleOpt,
+    overrides: Optional[List[str]] = SetOpt,
+) -> None:
+    """Run the stages in dependency order; unchanged stages are skipped, a stopped run resumes."""
+    pipe = pl.load(file, scale=scale, overrides=overrides or [])
+    results: list[pl.StageResult] = pl.plan(pipe, only=only, start=start, force=force)
+    # The stage commands print their own progress bars, so the overview is printed between
+    # stages rather than kept live on screen.
+    last: dict[str, str] = {}
+
+    def on_update(rs: list[pl.StageResult]) -> None:
+        results[:] = rs
+        for r in rs:
+            if r.status != last.get(r.name) and r.status in ("running", "cached", "done", "failed"):
+                style = _STYLE[r.status]
+                extra = f" in {r.seconds:.1f}s" if r.status in ("done", "failed") else ""
+                console.print(f"[{style}]● {r.name}: {r.status}{extra}[/] {r.message}", highlight=False)
+            last[r.name] = r.status
+
+    try:
+        results = pl.run(pipe, only=only, start=start, force=force, on_update=on_update)
+    finally:
+        console.print(_overview(pipe, results))
+    done = sum(r.status == "done" for r in results)
+    cached = sum(r.status == "cached" for r in results)
+    console.print(f"[green]pipeline {pipe.name}: {done} stage(s) run, {cached} cached[/]; state in "
+                  f"{pipe.root / pl.STATE_FILE}")

@@ -1,0 +1,219 @@
+"""Pipeline engine: plan building, validation, caching, resume — on a small fake command set."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import typer
+
+from corkit import pipeline as pl
+from corkit.errors import CorkitError
+
+CALLS: list[str] = []
+
+
+def _fake_app() -> typer.Typer:
+    app = typer.Typer()
+
+    @app.command("make")
+    def make(out: Path = typer.Option(...), value: int = typer.Option(1)):
+        CALLS.append(f"make {out.name}")
+        out.write_text(str(value))
+
+    @app.command("add")
+    def add(a: Path = typer.Option(...), b: Path = typer.Option(...), out: Path = typer.Option(...),
+            fail: bool = typer.Option(False, "--fail/--no-fail")):
+        CALLS.append(f"add {out.name}")
+        if fail:
+            raise typer.Exit(3)
+        out.write_text(str(int(a.read_text()) + int(b.read_text())))
+
+    grp = typer.Typer()
+
+    @grp.command("show")
+    def show(files: list[Path] = typer.Argument(...)):
+        CALLS.append("report")
+
+    app.add_typer(grp, name="report")
+    return app
+
+
+def _table() -> pl.CommandTable:
+    out = pl.Artefact(lambda o, a: str(o["out"]))
+    return pl.CommandTable(_fake_app(), {"make": out, "add": out})
+
+
+PIPE = """
+[pipeline]
+name = "mini"
+root = "{root}"
+scale = ["value"]
+
+[stages.x]
+command = "make"
+out = "${{root}}/x.txt"
+value = 2
+
+[stages.y]
+command = "make"
+out = "${{root}}/y.txt"
+value = 3
+
+[stages.sum]
+command = "add"
+a = "@x"
+b = "@y"
+out = "${{root}}/sum.txt"
+
+[stages.show]
+command = "report show"
+args = ["@sum"]
+"""
+
+
+@pytest.fixture
+def pipe_file(tmp_path):
+    CALLS.clear()
+    f = tmp_path / "mini.toml"
+    f.write_text(PIPE.format(root=tmp_path / "out"))
+    (tmp_path / "out").mkdir()
+    return f
+
+
+def _statuses(results):
+    return {r.name: r.status for r in results}
+
+
+def test_plan_orders_by_dependency(pipe_file):
+    p = pl.load(pipe_file, commands=_table())
+    assert p.order.index("sum") > p.order.index("x") and p.order.index("sum") > p.order.index("y")
+    assert p.order[-1] == "show"
+    assert p.stages["sum"].needs == ["x", "y"]
+    assert p.downstream("y") == ["y", "sum", "show"]
+    assert _statuses(pl.plan(p, commands=_table())) == dict.fromkeys(p.order, "pending")
+
+
+def test_run_then_everything_cached(pipe_file, tmp_path):
+    t = _table()
+    p = pl.load(pipe_file, commands=t)
+    res = pl.run(p, commands=t)
+    assert _statuses(res) == dict.fromkeys(p.order, "done")
+    assert (tmp_path / "out/sum.txt").read_text() == "5"
+    CALLS.clear()
+    res = pl.run(pl.load(pipe_file, commands=t), commands=t)
+    assert _statuses(res) == dict.fromkeys(p.order, "cached") and CALLS == []
+    assert _statuses(pl.plan(p, commands=t)) == dict.fromkeys(p.order, "cached")
+
+
+def test_changed_option_reruns_exactly_the_dependents(pipe_file, tmp_path):
+    t = _table()
+    pl.run(pl.load(pipe_file, commands=t), commands=t)
+    CALLS.clear()
+    pipe_file.write_text(pipe_file.read_text().replace("value = 3", "value = 10"))
+    p = pl.load(pipe_file, commands=t)
+    assert _statuses(pl.plan(p, commands=t)) == {"x": "cached", "y": "pending", "sum": "pending", "show": "pending"}
+    res = pl.run(p, commands=t)
+    assert _statuses(res) == {"x": "cached", "y": "done", "sum": "done", "show": "done"}
+    assert CALLS == ["make y.txt", "add sum.txt", "report"]
+    assert (tmp_path / "out/sum.txt").read_text() == "12"
+
+
+def test_deleted_output_is_rebuilt(pipe_file, tmp_path):
+    t = _table()
+    pl.run(pl.load(pipe_file, commands=t), commands=t)
+    (tmp_path / "out/x.txt").unlink()
+    CALLS.clear()
+    res = pl.run(pl.load(pipe_file, commands=t), commands=t)
+    assert _statuses(res)["x"] == "done" and "make x.txt" in CALLS
+
+
+def test_failed_stage_then_resume(pipe_file, tmp_path):
+    t = _table()
+    text = pipe_file.read_text()
+    pipe_file.write_text(text.replace('out = "${root}/sum.txt"', 'out = "${root}/sum.txt"\nfail = true'))
+    with pytest.raises(CorkitError, match="stage 'sum' failed"):
+        pl.run(pl.load(pipe_file, commands=t), commands=t)
+    state = pl.State(tmp_path / "out")
+    assert set(state.stages) == {"x", "y"}  # finished stages recorded, the failed one not
+    pipe_file.write_text(pipe_file.read_text().replace("fail = true", "fail = false"))
+    CALLS.clear()
+    res = pl.run(pl.load(pipe_file, commands=t), commands=t)
+    assert _statuses(res) == {"x": "cached", "y": "cached", "sum": "done", "show": "done"}
+    assert CALLS == ["add sum.txt", "report"]
+
+
+def test_only_from_force(pipe_file):
+    t = _table()
+    p = pl.load(pipe_file, commands=t)
+    with pytest.raises(CorkitError, match="needs the output of 'x'"):
+        pl.run(p, only="sum", commands=t)
+    pl.run(p, commands=t)
+    CALLS.clear()
+    assert _statuses(pl.run(p, only="x", force=True, commands=t))["x"] == "done"
+    assert CALLS == ["make x.txt"]
+    CALLS.clear()
+    res = pl.run(p, start="sum", commands=t)
+    assert _statuses(res) == {"x": "cached", "y": "cached", "sum": "done", "show": "done"}
+    CALLS.clear()
+    assert set(_statuses(pl.run(p, force=True, commands=t)).values()) == {"done"} and len(CALLS) == 4
+    with pytest.raises(CorkitError, match="unknown stage 'nope'"):
+        pl.run(p, only="nope", commands=t)
+
+
+def test_scale_and_overrides(pipe_file):
+    t = _table()
+    p = pl.load(pipe_file, scale=2, overrides=["sum.fail=false", "y.value=7"], commands=t)
+    assert p.stages["x"].options["value"] == 4 and p.stages["y"].options["value"] == 7
+    assert p.stages["sum"].options["fail"] is False
+    with pytest.raises(CorkitError, match="STAGE.OPTION=VALUE"):
+        pl.load(pipe_file, overrides=["novalue"], commands=t)
+    with pytest.raises(CorkitError, match="unknown stage 'zz'"):
+        pl.load(pipe_file, overrides=["zz.a=1"], commands=t)
+
+
+def test_argv_maps_flags_and_args(pipe_file):
+    t = _table()
+    p = pl.load(pipe_file, commands=t)
+    st = p.stages["sum"]
+    assert t.argv(st, {"a": "A", "b": "B", "out": "O", "fail": False}, []) == \
+        ["add", "--a", "A", "--b", "B", "--out", "O", "--no-fail"]
+    assert t.argv(p.stages["show"], {}, ["f1", "f2"]) == ["report", "show", "f1", "f2"]
+
+
+@pytest.mark.parametrize("body,message", [
+    ('[stages.a]\ncommand = "make"\nout = "o"\nvalu = 1\n', "unknown option 'valu' for 'corkit make'"),
+    ('[stages.a]\ncommand = "mak"\n', "unknown command 'mak'"),
+    ('[stages.a]\ncommand = "report"\n', "'report' is a group"),
+    ('[stages.a]\nout = "o"\n', "stage 'a' needs a 'command'"),
+    ('[stages.a]\ncommand = "add"\na = "@b"\nb = "@b"\nout = "o"\n', "refers to unknown stage 'b'"),
+    ('[stages.a]\ncommand = "add"\na = "@b"\nb = "@b"\nout = "o"\n[stages.b]\ncommand = "add"\na = "@a"\nb = "@a"\nout = "p"\n',
+     "cycle: a -> b -> a"),
+    ('[stages.a]\ncommand = "make"\nout = "${nowhere}/o"\n', r"unknown variable '\$\{nowhere\}'"),
+    ('[stages.a\n', "invalid TOML"),
+    ('[pipeline]\nname = "x"\n', "no \\[stages.NAME\\] tables"),
+    ('[stagez.a]\ncommand = "make"\n[stages.b]\ncommand = "make"\nout = "o"\n', "unknown table"),
+])
+def test_validation_errors(tmp_path, body, message):
+    f = tmp_path / "bad.toml"
+    f.write_text(body)
+    with pytest.raises(CorkitError, match=message):
+        pl.load(f, commands=_table())
+
+
+def test_missing_file():
+    with pytest.raises(CorkitError, match="not found"):
+        pl.load("no/such/pipeline.toml", commands=_table())
+
+
+def test_fingerprint_tracks_content(tmp_path):
+    d = tmp_path / "d"
+    (d / "sub").mkdir(parents=True)
+    (d / "sub/a.bin").write_bytes(b"abc")
+    (d / ".hidden").write_text("ignored")
+    f1 = pl.fingerprint(str(d))
+    (d / ".hidden").write_text("changed")
+    assert pl.fingerprint(str(d)) == f1
+    (d / "sub/a.bin").write_bytes(b"abd")
+    assert pl.fingerprint(str(d)) != f1
+    assert pl.fingerprint(str(tmp_path / "missing")) is None
