@@ -6,3 +6,105 @@ import typer
 
 app = typer.Typer(help="Benchmarks; each prints a ratio against a reference measured in the same run.",
                   no_args_is_help=True)
+
+
+@app.command("cor")
+def cor_bench(
+    states: int = typer.Option(1_000_000, "--states", help="Query states to evaluate."),
+    expert: int = typer.Option(100_000, "--expert", help="Expert states per set in the store."),
+    dim: int = typer.Option(60, "--dim", help="State dimension."),
+    repeats: int = typer.Option(5, "--repeats", help="Timed runs per method (best is kept)."),
+    brute: int = typer.Option(32, "--brute", help="States evaluated with the literal formula."),
+    seed: int = typer.Option(0, "--seed"),
+    torch_path: bool = typer.Option(True, "--torch/--no-torch", help="Also time the torch (CPU) path."),
+    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+) -> None:
+    """Exact CoR throughput vs np.copy of the same states and vs the paper's formula taken literally."""
+    from corkit.benchmarks.cor import CorBenchConfig, run_cor_bench
+    from corkit.cli.common import console, print_json, table
+
+    cfg = CorBenchConfig(states=states, expert=expert, dim=dim, repeats=repeats, brute=brute,
+                         seed=seed, torch=torch_path)
+    with console.status("bench cor") as status:
+        r = run_cor_bench(cfg, on_phase=lambda msg: status.update(f"bench cor: {msg}"))
+    if json_out:
+        print_json(r)
+        return
+    n = r["config"]["states"]
+    rows = [
+        ("np.copy (reference)", r["copy_s"], r["copy_states_per_s"], 1.0),
+        (f"Store.cor numpy, {r['threads']} threads", r["cor_s"], r["states_per_s"], r["ratio_vs_copy"]),
+        ("Store.cor numpy, 1 thread", r["cor_1thread_s"], r["states_per_s_1thread"], r["ratio_vs_copy_1thread"]),
+    ]
+    if r["torch_cpu_s"] is not None:
+        rows.append((f"Store.cor torch (CPU), {r['torch_threads']} threads", r["torch_cpu_s"],
+                     r["torch_states_per_s"], r["torch_cpu_s"] / r["copy_s"]))
+        rows.append(("Store.cor torch (CPU), 1 thread", r["torch_cpu_1thread_s"],
+                     r["torch_states_per_s_1thread"], r["torch_cpu_1thread_s"] / r["copy_s"]))
+    rows.append(("literal formula (extrapolated)", r["brute_extrapolated_s"], n / r["brute_extrapolated_s"],
+                 r["brute_extrapolated_s"] / r["copy_s"]))
+    console.print(table(f"exact CoR on {n:,} states of dim {dim} vs {expert:,} expert states per set "
+                        f"(method {r['method']})", ["method", "seconds", "states/s", "× copy time"], rows))
+    console.print(f"speed-up over the literal formula: {r['speedup_vs_brute']:,.0f}×; max relative error "
+                  f"vs it on {brute} states: {r['max_rel_err_vs_brute']:.2e}")
+    ok = lambda b: "[green]met[/]" if b else "[red]missed[/]"  # noqa: E731
+    console.print(f"targets: ≥ 10 M states/s {ok(r['meets_throughput_target'])}, within 5× of np.copy "
+                  f"{ok(r['meets_copy_target'])}; load average {r['load_avg_before']:.2f} → "
+                  f"{r['load_avg_after']:.2f} on {r['cpu_count']} CPUs (shared machine)")
+
+
+@app.command("datasets")
+def datasets_bench(
+    episodes: int = typer.Option(100, "--episodes", help="Episodes to write and read."),
+    length: int = typer.Option(1000, "--length", help="Frames per episode."),
+    obs_dim: int = typer.Option(40, "--obs-dim", help="State dimension."),
+    repeats: int = typer.Option(3, "--repeats", help="Timed runs (best is kept)."),
+    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+) -> None:
+    """Dataset write/read frames per second vs a plain pyarrow write_table/read_table of the same arrays."""
+    from corkit.benchmarks.datasets import run
+    from corkit.cli.common import console, print_json, table
+
+    with console.status("bench datasets: writing and reading"):
+        r = run(episodes=episodes, length=length, obs_dim=obs_dim, repeats=repeats)
+    cols = ["operation", "corkit frames/s", "plain pyarrow frames/s", "ratio corkit/pyarrow",
+            "target frames/s", "target met"]
+    if json_out:
+        print_json({"frames": r.frames, "results": [dict(zip(cols, row)) for row in r.rows()]})
+        return
+    console.print(table(f"{episodes} episodes × {length} frames, {obs_dim}-dim states "
+                        f"(best of {repeats})", cols, r.rows()))
+
+
+@app.command("eval")
+def eval_bench(
+    env: str = typer.Option(None, "--env", help="Task (default: point-goal1 if registered, else toy-cmdp)."),
+    episodes: int = typer.Option(8, "--episodes", "-n", help="Evaluation episodes."),
+    num_envs: int = typer.Option(8, "--num-envs", help="Envs stepped together by the evaluation."),
+    raw_episodes: int = typer.Option(4, "--raw-episodes", help="Random-action episodes of the reference."),
+    hidden: int = typer.Option(512, "--hidden", help="Hidden units per layer of the random-init policy."),
+    seed: int = typer.Option(0, "--seed"),
+    torch_threads: int = typer.Option(1, "--torch-threads", help="Torch threads during evaluation (0: torch's default)."),
+    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+) -> None:
+    """Vectorised eval steps/s vs the env's raw random-action steps/s, with a time breakdown."""
+    from corkit.benchmarks.eval import EvalBenchConfig, run_eval_bench
+    from corkit.cli.common import console, print_json, table
+
+    cfg = EvalBenchConfig(env=env, episodes=episodes, num_envs=num_envs, raw_episodes=raw_episodes,
+                          hidden=hidden, seed=seed, torch_threads=torch_threads or None)
+    with console.status("bench eval") as status:
+        r = run_eval_bench(cfg, on_phase=lambda msg: status.update(f"bench eval: {msg}"))
+    if json_out:
+        print_json(r)
+        return
+    rows = [
+        ("raw random actions, 1 env (reference)", r["raw_steps"], r["raw_seconds"], r["raw_steps_per_s"], 1.0),
+        (f"corkit eval, {r['config']['num_envs']} envs, {hidden}×{hidden} policy", r["eval_steps"],
+         r["eval_seconds"], r["eval_steps_per_s"], r["ratio_eval_vs_raw"]),
+    ]
+    console.print(table(f"evaluation throughput on {r['env']}", ["method", "steps", "seconds", "steps/s", "× raw"], rows))
+    console.print(f"eval time: policy {r['policy_share']:.0%} ({r['policy_us_per_env_step']:.0f} µs per env step), "
+                  f"env ≈ {r['env_share_estimate']:.0%}, Python overhead ≈ {r['overhead_share_estimate']:.0%}; "
+                  f"torch threads {r['torch_threads']}, load average {r['load_avg_before']:.2f} → "
+                  f"{r['load_avg_after']:.2f} on {r['cpu_count']} CPUs (shared machine)")

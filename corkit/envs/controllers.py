@@ -6,6 +6,9 @@ builds one by name; each task family (``EnvSpec.family``) has its own set:
 
 * toy:  ``greedy`` (always right: high reward, unsafe), ``cautious`` (settles at the safe
   optimum x* = 2d − 1).
+* goal, button (the native Safety-Gym tasks, :mod:`corkit.envs.nav.controllers`):
+  ``greedy`` (straight at the goal / goal button, ignoring hazards: the reward-expert
+  stand-in) and ``cautious`` (steers around what the lidars show: the safe-expert stand-in).
 
 Controllers read only the observation, never the simulator's internals, so they behave the
 same whether the env is local, vectorised or wrapped.
@@ -17,6 +20,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from corkit.envs.nav import controllers as nav_controllers
 from corkit.envs.registry import spec
 from corkit.errors import UnknownIdError
 
@@ -56,11 +60,24 @@ class ToyCautious:
         return np.array([a], dtype=np.float32)
 
 
+def _robot(env_id: str) -> str:
+    """The robot a navigation task drives ("point" or "car"), from its registered kwargs."""
+    return spec(env_id).kwargs.get("robot", "point")
+
+
 # family → controller name → factory(env_id)
 CONTROLLERS: dict[str, dict[str, Callable[[str], Controller]]] = {
     "toy": {
         "greedy": lambda env_id: ToyGreedy(),
         "cautious": lambda env_id: ToyCautious(spec(env_id).cost_threshold),
+    },
+    "goal": {
+        "greedy": lambda env_id: nav_controllers.GreedyController(_robot(env_id)),
+        "cautious": lambda env_id: nav_controllers.CautiousController(_robot(env_id)),
+    },
+    "button": {
+        "greedy": lambda env_id: nav_controllers.GreedyController(_robot(env_id)),
+        "cautious": lambda env_id: nav_controllers.CautiousController(_robot(env_id), buttons=True),
     },
 }
 

@@ -30,6 +30,7 @@ class ToyCMDP(gym.Env):
         self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.x = 0.0
+        self.start_x = 0.0
         self.t = 0
 
     @property
@@ -43,9 +44,15 @@ class ToyCMDP(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.x = float(self.np_random.uniform(-0.1, 0.1))
+        self.start_x = self.x
         self.t = 0
         info = {"cost": 0.0, "violation": 0, "success": False, "out_of_road": False}
         return self._obs(), info
+
+    def return_to_start(self) -> np.ndarray:
+        """Driving-protocol hook (corkit.envs.wrappers): back to this episode's start, clock kept."""
+        self.x = self.start_x
+        return self._obs()
 
     def step(self, action: Any):
         a = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -1.0, 1.0))

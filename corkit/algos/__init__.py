@@ -1,0 +1,33 @@
+"""Safe-RL algorithms: one readable file each over shared, tested pieces.
+
+``get(name)`` returns the algorithm class (with its ``Config`` dataclass); classes load
+lazily so that listing names stays cheap. Contract (DESIGN.md): ``Algo(obs_dim, act_dim,
+config)``, ``act(obs, deterministic=False)``, ``update(rollout) -> dict`` and
+``state_dict()/load_state_dict()``; the trainer owns collection, CoR shaping and logging.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from corkit.errors import UnknownIdError
+
+_ALGORITHMS = {
+    "trpo": "corkit.algos.trpo:TRPO",
+    "trc": "corkit.algos.trc:TRC",
+    "cpo": "corkit.algos.cpo:CPO",
+    "ppo-lag": "corkit.algos.ppo_lag:PPOLag",
+}
+
+
+def names() -> list[str]:
+    return sorted(_ALGORITHMS)
+
+
+def get(name: str) -> type:
+    try:
+        target = _ALGORITHMS[name]
+    except KeyError:
+        raise UnknownIdError(f"unknown algorithm '{name}'; known algorithms: {', '.join(names())}") from None
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)

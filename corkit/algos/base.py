@@ -1,0 +1,220 @@
+"""What every on-policy algorithm shares: the policy, the normaliser, critics and their fitting,
+advantage estimation, the trust-region policy step, ``act`` and ``state_dict``.
+
+An algorithm file (``trpo.py``, ``cpo.py``, ``trc.py``, ``ppo_lag.py``) subclasses
+:class:`OnPolicyAlgorithm` once, adds its critics in ``__init__`` and writes ``update``.
+``state_dict`` walks ``self.nets``, ``self.optimizers`` and ``self.extra_state()``, so a new
+network is saved by registering it there.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+
+from corkit.algos import trust_region as tr
+from corkit.algos.buffers import Rollout, gae
+from corkit.algos.nets import GaussianPolicy, ObsNormalizer, ValueNet, gaussian_kl
+
+
+@dataclass
+class OnPolicyConfig:
+    n_steps: int = 4000             # env steps per iteration, summed over the vector envs
+    hidden_sizes: tuple[int, ...] = (512, 512)
+    activation: str = "relu"
+    log_std_init: float = -1.0
+    gamma: float = 0.99
+    gae_lambda: float = 0.97
+    critic_lr: float = 3e-4
+    value_epochs: int = 80
+    value_minibatch: int = 0        # 0: full-batch critic steps (as the reference code)
+    max_grad_norm: float = 0.0      # 0: no gradient clipping
+    normalize_obs: bool = True
+    cost_limit: float = 0.025       # per-step threshold d; the constraint is J_C ≤ d / (1 − γ)
+
+    @property
+    def limit(self) -> float:
+        return self.cost_limit / (1.0 - self.gamma)
+
+
+@dataclass
+class TrustRegionConfig(OnPolicyConfig):
+    max_kl: float = 0.001
+    cg_iters: int = 10
+    cg_damping: float = 0.01
+    line_decay: float = 0.8
+    max_backtracks: int = 15
+
+
+class OnPolicyAlgorithm:
+    name = "base"
+
+    def __init__(self, obs_dim: int, act_dim: int, config: OnPolicyConfig):
+        self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), config
+        c = config
+        self.policy = GaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init)
+        self.normalizer = ObsNormalizer(obs_dim, enabled=c.normalize_obs)
+        self.value = ValueNet(obs_dim, c.hidden_sizes, c.activation)
+        self.nets: dict[str, torch.nn.Module] = {"policy": self.policy, "normalizer": self.normalizer,
+                                                 "value": self.value}
+        self.optimizers: dict[str, torch.optim.Optimizer] = {
+            "value": torch.optim.Adam(self.value.parameters(), lr=c.critic_lr)}
+
+    # ----------------------------------------------------------------- acting
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """Actions for raw observations (obs_dim,) or (N, obs_dim); unclipped samples."""
+        x = torch.as_tensor(np.asarray(obs, np.float32))
+        single = x.ndim == 1
+        mean, std = self.policy(self.normalizer(x.reshape(-1, self.obs_dim)))
+        a = mean if deterministic else mean + std * torch.randn_like(mean)
+        a = a.numpy()
+        return a[0] if single else a
+
+    # ------------------------------------------------------------- estimation
+    def add_critic(self, name: str, positive: bool = False) -> ValueNet:
+        c = self.config
+        net = ValueNet(self.obs_dim, c.hidden_sizes, c.activation, positive=positive)
+        self.nets[name] = net
+        self.optimizers[name] = torch.optim.Adam(net.parameters(), lr=c.critic_lr)
+        return net
+
+    def tensors(self, batch: Rollout) -> dict[str, torch.Tensor]:
+        """Normalised flat observations (this iteration's frozen statistics) and actions."""
+        t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+        with torch.no_grad():
+            obs = self.normalizer(t(batch.flat("obs")))
+            next_obs = self.normalizer(t(batch.flat("next_obs")))
+        return {"obs": obs, "next_obs": next_obs, "actions": t(batch.flat("actions"))}
+
+    @torch.no_grad()
+    def values(self, net: torch.nn.Module, obs: torch.Tensor, next_obs: torch.Tensor,
+               shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        n = obs.shape[0]
+        v = net(torch.cat([obs, next_obs])).double().numpy()
+        return v[:n].reshape(shape), v[n:].reshape(shape)
+
+    def advantages(self, net: torch.nn.Module, signal: np.ndarray, data: dict, batch: Rollout
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """GAE advantages and λ-return targets of ``signal`` (T, N) under critic ``net``; flat."""
+        v, nv = self.values(net, data["obs"], data["next_obs"], signal.shape)
+        adv, targets = gae(signal, v, nv, batch.terminated, batch.dones, self.config.gamma,
+                           self.config.gae_lambda)
+        return adv.reshape(-1), targets.reshape(-1)
+
+    def fit_critic(self, name: str, obs: torch.Tensor, targets: np.ndarray, epochs: int | None = None) -> float:
+        """Regress critic ``name`` onto ``targets`` (MSE/2); returns the loss before fitting."""
+        c = self.config
+        net, opt = self.nets[name], self.optimizers[name]
+        y = torch.as_tensor(targets, dtype=torch.float32)
+        n = obs.shape[0]
+        mb = n if c.value_minibatch <= 0 else min(c.value_minibatch, n)
+        with torch.no_grad():
+            first_loss = float(0.5 * ((net(obs) - y) ** 2).mean())
+        for _ in range(c.value_epochs if epochs is None else epochs):
+            order = torch.randperm(n) if mb < n else torch.arange(n)
+            for start in range(0, n, mb):
+                idx = order[start:start + mb]
+                loss = 0.5 * ((net(obs[idx]) - y[idx]) ** 2).mean()
+                opt.zero_grad()
+                loss.backward()
+                if c.max_grad_norm > 0:
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), c.max_grad_norm)
+                opt.step()
+        return first_loss
+
+    def finish_update(self, batch: Rollout) -> None:
+        """Fold this iteration's raw observations into the normaliser (used from the next one)."""
+        self.normalizer.update(torch.as_tensor(batch.flat("obs")))
+
+    # --------------------------------------------------------- trust region
+    def trust_region_step(self, obs: torch.Tensor, actions: torch.Tensor, adv: torch.Tensor,
+                          cost_surrogate: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict:
+        """One TRPO (``cost_surrogate`` None) or CPO/TRC step of the policy.
+
+        ``cost_surrogate(ratio)`` maps the probability ratios π/π_old to the scalar cost
+        estimate the constraint ``≤ limit`` is written on (linear in the ratio for CPO,
+        mean + σ·std for TRC). Returns the step's statistics.
+        """
+        c: TrustRegionConfig = self.config  # type: ignore[assignment]
+        params = list(self.policy.parameters())
+        with torch.no_grad():
+            old_mean, old_std = self.policy(obs)
+            old_logp = torch.distributions.Normal(old_mean, old_std).log_prob(actions).sum(-1)
+
+        def surrogates():
+            mean, std = self.policy(obs)
+            ratio = torch.exp(torch.distributions.Normal(mean, std).log_prob(actions).sum(-1) - old_logp)
+            objective = (ratio * adv).mean()
+            cost = cost_surrogate(ratio) if cost_surrogate is not None else None
+            return objective, cost, gaussian_kl(old_mean, old_std, mean, std)
+
+        objective, cost, kl = surrogates()
+        g = tr.flat_grad(objective, params, retain_graph=True)
+        fvp = tr.fisher_vector_product(kl, params, c.cg_damping)
+        x_g = tr.conjugate_gradient(fvp, g, c.cg_iters)
+        q = float(torch.dot(g, x_g))  # g, x_g carry no graph
+        stats = {"nu": math.nan, "case": math.nan, "cost_surrogate": math.nan}
+        if cost is None:
+            step, case, c_value = tr.trpo_step(x_g, q, c.max_kl), tr.FEASIBLE_INACTIVE, -math.inf
+        else:
+            b = tr.flat_grad(cost, params, retain_graph=True)
+            x_b = tr.conjugate_gradient(fvp, b, c.cg_iters)
+            c_value = float(cost.detach()) - c.limit
+            step, sol = tr.constrained_step(x_g, x_b, q, float(torch.dot(g, x_b)),
+                                            float(torch.dot(b, x_b)), c_value, c.max_kl)
+            case = sol.case
+            stats.update(nu=sol.nu, case=float(case), cost_surrogate=float(cost.detach()))
+        start = tr.flat_params(params)
+        objective0 = float(objective.detach())
+        cost0 = float(cost.detach()) if cost is not None else 0.0
+
+        def accept() -> bool:
+            with torch.no_grad():
+                obj, cst, kl_new = surrogates()
+            if not float(kl_new) <= c.max_kl:  # also rejects NaN
+                return False
+            if case >= tr.FEASIBLE_ACTIVE and not float(obj) > objective0:
+                return False
+            return cst is None or float(cst) - cost0 <= max(-c_value, 0.0)
+
+        accepted, beta = tr.line_search(params, start, step, accept, c.line_decay, c.max_backtracks)
+        with torch.no_grad():
+            mean, std = self.policy(obs)
+            kl_final = float(gaussian_kl(old_mean, old_std, mean, std))
+            entropy = float(torch.distributions.Normal(mean, std).entropy().sum(-1).mean())
+        stats.update(kl=kl_final, entropy=entropy, line_search_beta=beta, step_accepted=float(accepted),
+                     objective=objective0)
+        return stats
+
+    # ----------------------------------------------------------- persistence
+    def extra_state(self) -> dict:
+        return {}
+
+    def load_extra_state(self, state: dict) -> None:
+        pass
+
+    def state_dict(self) -> dict:
+        """A deep copy (no tensor shared with the live networks or optimisers)."""
+        return copy.deepcopy({"nets": {k: m.state_dict() for k, m in self.nets.items()},
+                              "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+                              "extra": self.extra_state()})
+
+    def load_state_dict(self, state: dict) -> None:
+        missing = set(self.nets) - set(state["nets"])
+        if missing:
+            raise KeyError(f"state has no entry for {sorted(missing)}")
+        for k, m in self.nets.items():
+            m.load_state_dict(state["nets"][k])
+        for k, o in self.optimizers.items():
+            o.load_state_dict(state["optimizers"][k])
+        self.load_extra_state(state.get("extra", {}))
+
+
+def standardize(x: np.ndarray) -> np.ndarray:
+    return (x - x.mean()) / (x.std() + 1e-8)

@@ -1,0 +1,50 @@
+"""CPO (Achiam et al. 2017), in the form the SDAC/OffTRC code runs it on-policy.
+
+The constraint is on the discounted cost J_C ≤ d/(1−γ), estimated from the stationary
+distribution of the rollout: J_C ≈ mean(c)/(1−γ) + mean(ratio · Â_C)/(1−γ), with Â_C the
+centred cost GAE. One closed-form step per iteration (feasible / infeasible / recovery cases,
+:mod:`corkit.algos.trust_region`), then the reward and cost critics are refitted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from corkit.algos.base import OnPolicyAlgorithm, TrustRegionConfig, standardize
+from corkit.algos.buffers import Rollout
+
+
+@dataclass
+class CPOConfig(TrustRegionConfig):
+    pass
+
+
+class CPO(OnPolicyAlgorithm):
+    name = "cpo"
+    Config = CPOConfig
+
+    def __init__(self, obs_dim: int, act_dim: int, config: CPOConfig):
+        super().__init__(obs_dim, act_dim, config)
+        self.cost_value = self.add_critic("cost_value")
+
+    def update(self, batch: Rollout) -> dict[str, float]:
+        gamma = self.config.gamma
+        data = self.tensors(batch)
+        adv, targets = self.advantages(self.value, batch.rewards, data, batch)
+        cost_adv, cost_targets = self.advantages(self.cost_value, batch.costs, data, batch)
+        cost_adv_t = torch.as_tensor(cost_adv - cost_adv.mean(), dtype=torch.float32)
+        cost_mean = float(batch.costs.mean()) / (1.0 - gamma)
+
+        def cost_surrogate(ratio: torch.Tensor) -> torch.Tensor:
+            return cost_mean + (ratio * cost_adv_t).mean() / (1.0 - gamma)
+
+        stats = self.trust_region_step(data["obs"], data["actions"],
+                                       torch.as_tensor(standardize(adv), dtype=torch.float32), cost_surrogate)
+        stats["multiplier"] = stats["nu"]
+        stats["cost_estimate"] = cost_mean
+        stats["value_loss"] = self.fit_critic("value", data["obs"], targets)
+        stats["cost_value_loss"] = self.fit_critic("cost_value", data["obs"], cost_targets)
+        self.finish_update(batch)
+        return stats

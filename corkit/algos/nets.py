@@ -1,0 +1,120 @@
+"""Networks shared by the algorithms: a Gaussian MLP policy, value MLPs, an observation normaliser.
+
+* :class:`GaussianPolicy` — ``obs → mean`` MLP plus a state-independent ``log_std`` vector
+  (initialised to ``log_std_init``, −1 as in TRC). A state-independent std keeps the KL between
+  two policies a closed form of means and one vector, which is what the trust-region Fisher
+  products differentiate. Actions are sampled unclipped (their log-probability stays exact);
+  the trainer clips them to the action space before stepping the env.
+* :class:`ValueNet` — the same MLP body with one output; ``positive=True`` puts a softplus on
+  it (TRC's cost-std critic).
+* :class:`ObsNormalizer` — running mean/variance (Chan et al.'s parallel update, float64) kept
+  as module buffers so ``state_dict()`` round-trips exactly; stats change only between
+  iterations (the algorithms update it at the end of ``update``), so the observations the
+  rollout was collected with and the ones the losses see are normalised identically.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+_ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+
+
+def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "relu",
+        out_gain: float = 1.0) -> nn.Sequential:
+    """Linear layers with ``activation`` between them; orthogonal init, zero biases.
+
+    The last layer gets gain ``out_gain`` (0.01 for a policy mean: start near zero actions).
+    """
+    if activation not in _ACTIVATIONS:
+        raise ValueError(f"unknown activation '{activation}'; known: {', '.join(_ACTIVATIONS)}")
+    layers: list[nn.Module] = []
+    dims = [in_dim, *hidden]
+    for a, b in zip(dims[:-1], dims[1:]):
+        lin = nn.Linear(a, b)
+        nn.init.orthogonal_(lin.weight, gain=2**0.5)
+        nn.init.zeros_(lin.bias)
+        layers += [lin, _ACTIVATIONS[activation]()]
+    out = nn.Linear(dims[-1], out_dim)
+    nn.init.orthogonal_(out.weight, gain=out_gain)
+    nn.init.zeros_(out.bias)
+    layers.append(out)
+    return nn.Sequential(*layers)
+
+
+class GaussianPolicy(nn.Module):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (512, 512),
+                 activation: str = "relu", log_std_init: float = -1.0):
+        super().__init__()
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.mean_net = mlp(obs_dim, hidden, act_dim, activation, out_gain=0.01)
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mean, std), both shaped (N, act_dim)."""
+        mean = self.mean_net(obs)
+        std = torch.exp(self.log_std.clamp(-20.0, 2.0)).expand_as(mean)
+        return mean, std
+
+    def distribution(self, obs: torch.Tensor) -> torch.distributions.Normal:
+        mean, std = self(obs)
+        return torch.distributions.Normal(mean, std)
+
+    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.distribution(obs).log_prob(actions).sum(-1)
+
+
+def gaussian_kl(old_mean: torch.Tensor, old_std: torch.Tensor, mean: torch.Tensor,
+                std: torch.Tensor) -> torch.Tensor:
+    """Mean over states of KL(old ‖ new) of diagonal Gaussians, summed over action dims."""
+    var_ratio = (old_std / std) ** 2
+    kl = 0.5 * (var_ratio + ((mean - old_mean) / std) ** 2 - 1.0 - torch.log(var_ratio))
+    return kl.sum(-1).mean()
+
+
+class ValueNet(nn.Module):
+    def __init__(self, obs_dim: int, hidden: Sequence[int] = (512, 512), activation: str = "relu",
+                 positive: bool = False):
+        super().__init__()
+        self.net = mlp(obs_dim, hidden, 1, activation, out_gain=1.0)
+        self.positive = positive
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        v = self.net(obs).squeeze(-1)
+        return nn.functional.softplus(v) if self.positive else v
+
+
+class ObsNormalizer(nn.Module):
+    """(obs − mean) / sqrt(var + eps), clipped to ±clip; identity while ``count`` is 0."""
+
+    def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8, enabled: bool = True):
+        super().__init__()
+        self.clip, self.eps, self.enabled = float(clip), float(eps), bool(enabled)
+        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, batch: torch.Tensor) -> None:
+        if not self.enabled:
+            return
+        x = batch.reshape(-1, self.mean.numel()).to(torch.float64)
+        n = float(x.shape[0])
+        if n == 0:
+            return
+        b_mean, b_var = x.mean(0), x.var(0, unbiased=False)
+        total = self.count + n
+        delta = b_mean - self.mean
+        m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / total
+        self.mean.copy_(self.mean + delta * n / total)
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if not self.enabled or float(self.count) == 0.0:
+            return obs
+        out = (obs.to(torch.float64) - self.mean) / torch.sqrt(self.var + self.eps)
+        return out.clamp(-self.clip, self.clip).to(obs.dtype)

@@ -1,0 +1,92 @@
+"""PPO-Lagrangian (Ray et al. 2019), following the SDAC repository's ``lppo``.
+
+Per iteration: refit the reward and cost critics (20 full-batch epochs), then up to 20
+full-batch clipped-ratio actor steps (clip 0.2, Adam 3e-5) on the combined advantage
+(Â_R − λ·Â_C)/(1+λ), standardised, stopping early once the KL from the rollout policy exceeds
+``target_kl``; finally one step of the log-space multiplier λ on J_C − d/(1−γ), where
+J_C = mean(c)/(1−γ) is the rollout's stationary discounted-cost estimate (the same estimate
+CPO and TRC constrain; the reference uses the mean cost-critic target, which lags the critic).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from corkit.algos.base import OnPolicyAlgorithm, OnPolicyConfig, standardize
+from corkit.algos.buffers import Rollout
+from corkit.algos.lagrange import LagrangeMultiplier
+from corkit.algos.nets import gaussian_kl
+
+
+@dataclass
+class PPOLagConfig(OnPolicyConfig):
+    n_steps: int = 5000
+    actor_lr: float = 3e-5
+    critic_lr: float = 3e-4
+    epochs: int = 20          # actor steps per iteration (full batch, as the reference)
+    value_epochs: int = 20
+    clip_ratio: float = 0.2
+    target_kl: float = 0.01
+    max_grad_norm: float = 1.0
+    multiplier_init: float = 1.0
+    multiplier_lr: float = 3e-2
+
+
+class PPOLag(OnPolicyAlgorithm):
+    name = "ppo-lag"
+    Config = PPOLagConfig
+
+    def __init__(self, obs_dim: int, act_dim: int, config: PPOLagConfig):
+        super().__init__(obs_dim, act_dim, config)
+        self.cost_value = self.add_critic("cost_value")
+        self.optimizers["policy"] = torch.optim.Adam(self.policy.parameters(), lr=config.actor_lr)
+        self.multiplier = LagrangeMultiplier(config.multiplier_init, config.multiplier_lr)
+
+    def update(self, batch: Rollout) -> dict[str, float]:
+        c: PPOLagConfig = self.config
+        data = self.tensors(batch)
+        obs, actions = data["obs"], data["actions"]
+        adv, targets = self.advantages(self.value, batch.rewards, data, batch)
+        cost_adv, cost_targets = self.advantages(self.cost_value, batch.costs, data, batch)
+        value_loss = self.fit_critic("value", obs, targets)
+        cost_value_loss = self.fit_critic("cost_value", obs, cost_targets)
+
+        lam = self.multiplier.value
+        combined = torch.as_tensor(standardize((adv - lam * cost_adv) / (1.0 + lam)), dtype=torch.float32)
+        with torch.no_grad():
+            old_mean, old_std = self.policy(obs)
+            old_logp = torch.distributions.Normal(old_mean, old_std).log_prob(actions).sum(-1)
+        opt = self.optimizers["policy"]
+        actor_steps = 0
+        for _ in range(c.epochs):
+            mean, std = self.policy(obs)
+            if float(gaussian_kl(old_mean, old_std, mean.detach(), std.detach())) > c.target_kl:
+                break
+            ratio = torch.exp(torch.distributions.Normal(mean, std).log_prob(actions).sum(-1) - old_logp)
+            clipped = ratio.clamp(1.0 - c.clip_ratio, 1.0 + c.clip_ratio)
+            loss = -torch.minimum(ratio * combined, clipped * combined).mean()
+            opt.zero_grad()
+            loss.backward()
+            if c.max_grad_norm > 0:
+                torch.nn.utils.clip_grad_norm_(self.policy.parameters(), c.max_grad_norm)
+            opt.step()
+            actor_steps += 1
+        with torch.no_grad():
+            mean, std = self.policy(obs)
+            kl = float(gaussian_kl(old_mean, old_std, mean, std))
+            entropy = float(torch.distributions.Normal(mean, std).entropy().sum(-1).mean())
+
+        cost_estimate = float(batch.costs.mean()) / (1.0 - c.gamma)
+        new_lam = self.multiplier.update(cost_estimate, c.limit)
+        self.finish_update(batch)
+        return {"kl": kl, "entropy": entropy, "value_loss": value_loss, "cost_value_loss": cost_value_loss,
+                "multiplier": new_lam, "multiplier_used": lam, "cost_estimate": cost_estimate,
+                "actor_steps": float(actor_steps), "actor_loss": float(loss.detach()) if actor_steps else float("nan")}
+
+    def extra_state(self) -> dict:
+        return {"multiplier": self.multiplier.state_dict()}
+
+    def load_extra_state(self, state: dict) -> None:
+        self.multiplier.load_state_dict(state["multiplier"])

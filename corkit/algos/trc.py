@@ -1,0 +1,82 @@
+"""TRC — Trust Region CVaR (Kim & Oh 2022), the paper's safe expert.
+
+The constraint is on CVaR_α of the discounted cost sum under a Gaussian approximation:
+CVaR_α ≈ mean + σ_unit·std with σ_unit = φ(Φ⁻¹(α))/α (α = 1 gives σ_unit = 0, i.e. CPO). Both
+moments are estimated from the stationary distribution of the rollout:
+
+* mean ≈ mean(c)/(1−γ) + mean(ratio · Â_C)/(1−γ),
+* var  ≈ mean(Var targets) + mean(ratio · Â_Var)/(1−γ²),
+
+where Â_Var comes from :func:`corkit.algos.buffers.variance_gae` ((γλ)² traces) and the
+variance critic is a softplus std network (Var = std²) fitted to sqrt(Var targets). The step
+is CPO's closed form on this surrogate, with line search ×0.8 under max KL.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from statistics import NormalDist
+
+import torch
+
+from corkit.algos.base import OnPolicyAlgorithm, TrustRegionConfig, standardize
+from corkit.algos.buffers import Rollout, variance_gae
+
+
+def sigma_unit(alpha: float) -> float:
+    """φ(Φ⁻¹(α))/α: the CVaR_α of a standard normal, in standard deviations above the mean."""
+    if not 0.0 < alpha <= 1.0:
+        raise ValueError(f"CVaR risk level α must lie in (0, 1], got {alpha}")
+    if alpha == 1.0:
+        return 0.0
+    n = NormalDist()
+    return n.pdf(n.inv_cdf(alpha)) / alpha
+
+
+@dataclass
+class TRCConfig(TrustRegionConfig):
+    risk: float = 0.125  # α, the CVaR level (TRC code default); --risk on the CLI
+
+
+class TRC(OnPolicyAlgorithm):
+    name = "trc"
+    Config = TRCConfig
+
+    def __init__(self, obs_dim: int, act_dim: int, config: TRCConfig):
+        super().__init__(obs_dim, act_dim, config)
+        self.sigma_unit = sigma_unit(config.risk)
+        self.cost_value = self.add_critic("cost_value")
+        self.cost_std = self.add_critic("cost_std", positive=True)
+
+    def update(self, batch: Rollout) -> dict[str, float]:
+        gamma = self.config.gamma
+        data = self.tensors(batch)
+        adv, targets = self.advantages(self.value, batch.rewards, data, batch)
+        cost_adv, cost_targets = self.advantages(self.cost_value, batch.costs, data, batch)
+        vc, nvc = self.values(self.cost_value, data["obs"], data["next_obs"], batch.costs.shape)
+        sd, nsd = self.values(self.cost_std, data["obs"], data["next_obs"], batch.costs.shape)
+        var_adv, var_targets = variance_gae(batch.costs, vc, nvc, sd**2, nsd**2, batch.terminated,
+                                            batch.dones, gamma, self.config.gae_lambda)
+        var_adv, var_targets = var_adv.reshape(-1), var_targets.reshape(-1)
+
+        cost_adv_t = torch.as_tensor(cost_adv - cost_adv.mean(), dtype=torch.float32)
+        var_adv_t = torch.as_tensor(var_adv - var_adv.mean(), dtype=torch.float32)
+        cost_mean = float(batch.costs.mean()) / (1.0 - gamma)
+        var_mean = float(var_targets.mean())
+
+        def cost_surrogate(ratio: torch.Tensor) -> torch.Tensor:
+            mean = cost_mean + (ratio * cost_adv_t).mean() / (1.0 - gamma)
+            var = var_mean + (ratio * var_adv_t).mean() / (1.0 - gamma**2)
+            return mean + self.sigma_unit * torch.sqrt(torch.clamp(var, min=1e-8))
+
+        stats = self.trust_region_step(data["obs"], data["actions"],
+                                       torch.as_tensor(standardize(adv), dtype=torch.float32), cost_surrogate)
+        stats["multiplier"] = stats["nu"]
+        stats["cost_estimate"] = cost_mean
+        stats["cost_std_estimate"] = math.sqrt(max(var_mean, 0.0))
+        stats["value_loss"] = self.fit_critic("value", data["obs"], targets)
+        stats["cost_value_loss"] = self.fit_critic("cost_value", data["obs"], cost_targets)
+        stats["cost_std_loss"] = self.fit_critic("cost_std", data["obs"], var_targets**0.5)
+        self.finish_update(batch)
+        return stats

@@ -1,0 +1,73 @@
+"""``corkit collect``: record reward-expert, safe-expert or human demonstrations as a new version."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+
+from corkit.cli.common import console, err_console, print_json, progress, table
+from corkit.demos.catalog import open_catalog
+from corkit.demos.collect import CollectConfig, collect
+
+
+def collect_command(
+    expert: str = typer.Option(..., "--expert", help="reward | safe | human (keyboard teleoperation)."),
+    env: str = typer.Option(..., "--env", help="Task id (see `corkit envs list`)."),
+    episodes: int = typer.Option(..., "--episodes", "-n", min=1, help="Episodes to record (kept ones, for human)."),
+    dataset: str = typer.Option(..., "--dataset", help="Dataset name; an existing name gets its next version."),
+    controller: Optional[str] = typer.Option(None, "--controller", help="Scripted controller, e.g. greedy / cautious."),
+    policy: Optional[Path] = typer.Option(None, "--policy", help="A corkit training run directory or checkpoint."),
+    seed: int = typer.Option(0, "--seed", help="Episode i is reset with seed + i."),
+    root: Optional[Path] = typer.Option(None, "--root", help="Datasets root (default $CORKIT_DATASETS or ./datasets)."),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1, help="Cap on steps per episode (default: the task's)."),
+    teleop_fps: float = typer.Option(20.0, "--teleop-fps", min=0, help="Human: frames per second of the teleop window."),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+) -> None:
+    """Record demonstrations into datasets/NAME/vK (LeRobot v3.0), one progress line per episode.
+
+    Finished episodes survive Ctrl-C and kill -9: they become the version (after a kill, the
+    next corkit command that opens the dataset commits them).
+    """
+    cfg = CollectConfig(expert=expert, env_id=env, episodes=episodes, dataset=dataset, root=root,
+                        seed=seed, controller=controller, policy=policy, max_steps=max_steps,
+                        teleop_fps=teleop_fps)
+    kept: list[dict] = []
+    bar = progress(transient=json_out)
+    task = None
+
+    def on_start() -> None:  # only once every check passed, so errors stay one line
+        nonlocal task
+        bar.start()
+        task = bar.add_task(f"{dataset} ← {env}", total=episodes, status="")
+
+    def on_episode(s: dict) -> None:
+        kept.append(s)
+        bar.update(task, advance=1, status=(f"ep {s['episode']}: R {s['return']:.2f} "
+                                            f"C {s['cost']:.2f} CV {s['violations']}"))
+
+    try:
+        ds = collect(cfg, on_start=on_start, on_episode=on_episode)
+    except KeyboardInterrupt:
+        bar.stop()
+        latest = open_catalog(root).latest(dataset)
+        msg = f"{dataset}@v{latest}" if kept and latest else "nothing"
+        err_console.print(f"interrupted: {len(kept)} finished episode(s) kept as {msg}")
+        raise typer.Exit(130) from None
+    finally:
+        bar.stop()
+    summary = {
+        "dataset": ds.ref, "env": env, "expert": expert, "new_episodes": len(kept),
+        "new_frames": int(sum(s["length"] for s in kept)), "total_episodes": ds.num_episodes,
+        "return_mean": float(np.mean([s["return"] for s in kept])),
+        "cost_mean": float(np.mean([s["cost"] for s in kept])),
+        "violations_mean": float(np.mean([s["violations"] for s in kept])),
+        "success_rate": float(np.mean([s["success"] for s in kept])),
+        "content_hash": ds.content_hash, "path": str(ds.path),
+    }
+    if json_out:
+        print_json(summary)
+        return
+    console.print(table(f"collected {ds.ref}", ["metric", "value"], list(summary.items())))

@@ -1,0 +1,108 @@
+"""``corkit datasets``: list, show, validate, export and import demonstration datasets."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from corkit.cli.common import console, print_json, table
+from corkit.demos import summary
+from corkit.demos.catalog import open_catalog
+from corkit.errors import CorkitError
+
+app = typer.Typer(help="List, inspect, validate, export and import demonstration datasets.",
+                  no_args_is_help=True)
+
+ROOT_HELP = "Datasets root (default $CORKIT_DATASETS or ./datasets)."
+
+
+def _short(kind: str) -> str:
+    """reward_expert → reward (tables only; JSON keeps the task strings)."""
+    return kind.removesuffix("_expert")
+
+
+@app.command("list")
+def list_datasets(
+    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
+    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+) -> None:
+    """Every version of every dataset: episodes, frames, expert kinds, env."""
+    rows = summary.catalog_rows(open_catalog(root))
+    if json_out:
+        print_json(rows)
+        return
+    cols = ["dataset", "episodes", "frames", "experts", "env", "obs dim", "created"]
+    console.print(table(f"datasets in {open_catalog(root).root}", cols,
+                        [(r["ref"], r["episodes"], r["frames"],
+                          ", ".join(f"{_short(k)} {n}" for k, n in r["expert_counts"].items()), r["env_id"],
+                          r["obs_dim"], r["created"][:10]) for r in rows]))
+
+
+@app.command("show")
+def show(
+    ref: str = typer.Argument(..., help="NAME@vK, or NAME for the latest version."),
+    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
+    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of tables."),
+) -> None:
+    """Per-expert-kind statistics of return, cost, violations and success."""
+    ds = open_catalog(root).load(ref)
+    info = summary.describe(ds)
+    if json_out:
+        print_json(info)
+        return
+    head = [(k, info[k]) for k in ("ref", "env_id", "obs_dim", "act_dim", "fps", "episodes",
+                                   "frames", "content_hash", "path")]
+    console.print(table(ds.ref, ["field", "value"], head))
+    cols = ["expert", "episodes", "frames", "return", "cost", "violations", "success"]
+    rows = [(_short(k), s["episodes"], s["frames"], f"{s['return_mean']:.4g} ± {s['return_std']:.2g}",
+             f"{s['cost_mean']:.4g} ± {s['cost_std']:.2g}", s["violations_mean"], s["success_rate"])
+            for k, s in info["experts"].items()]
+    console.print(table("per expert kind (mean ± std over episodes)", cols, rows))
+
+
+@app.command("validate")
+def validate(
+    ref: str = typer.Argument(..., help="NAME@vK, or NAME for the latest version."),
+    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
+    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+) -> None:
+    """Re-hash every file and check the LeRobot schema; names the first broken file."""
+    report = open_catalog(root).load(ref).validate()
+    if json_out:
+        print_json(report)
+        return
+    console.print(table(f"{report['ref']} is valid", ["check", "value"], list(report.items())))
+
+
+@app.command("export")
+def export(
+    ref: str = typer.Argument(..., help="NAME@vK, or NAME for the latest version."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output file (e.g. demos.h5)."),
+    format: str = typer.Option("hdf5", "--format", help="Only hdf5 (the D4RL/DSRL layout)."),
+    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
+) -> None:
+    """Write a version as D4RL/DSRL HDF5 (observations, next_observations, actions, …)."""
+    if format != "hdf5":
+        raise CorkitError(f"unknown export format '{format}'; only 'hdf5' is supported")
+    from corkit.demos.hdf5 import export_hdf5
+
+    ds = open_catalog(root).load(ref)
+    path = export_hdf5(ds, out)
+    console.print(f"wrote {ds.ref} ({ds.num_episodes} episodes, {ds.num_frames} frames) to {path}")
+
+
+@app.command("import")
+def import_(
+    file: Path = typer.Argument(..., help="A D4RL/DSRL HDF5 file."),
+    dataset: str = typer.Option(..., "--dataset", help="Dataset name to import into (next version)."),
+    env: Optional[str] = typer.Option(None, "--env", help="Task id, when the file does not record it."),
+    expert: Optional[str] = typer.Option(None, "--expert", help="reward | safe | human, when the file does not record it."),
+    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
+) -> None:
+    """Import an HDF5 file as the next version of a dataset."""
+    from corkit.demos.hdf5 import import_hdf5
+
+    ds = import_hdf5(file, dataset, root=root, env_id=env, expert=expert)
+    console.print(f"imported {file} as {ds.ref} ({ds.num_episodes} episodes, {ds.num_frames} frames)")

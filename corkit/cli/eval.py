@@ -1,0 +1,77 @@
+"""``corkit eval``: evaluate a run, a checkpoint or a demonstration dataset (see corkit.evaluate)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from corkit.cli.common import console, print_json, progress
+from corkit.evaluate import EvalConfig, run_eval
+
+
+def _print_table(title: str, subjects: dict, cost_limit: float | None) -> None:
+    from rich.table import Table
+
+    from corkit.reporting.format import eval_table
+
+    columns, rows = eval_table(subjects, cost_limit)
+    t = Table(title=title, header_style="bold")
+    for j, name in enumerate(columns):
+        t.add_column(name, justify="left" if j == 0 else "right")
+    for r in rows:
+        t.add_row(*r)
+    console.print(t)
+
+
+def eval_command(
+    run: Optional[Path] = typer.Option(None, "--run", help="Run directory (its latest checkpoint)."),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="A checkpoint file instead of a run."),
+    dataset: Optional[str] = typer.Option(None, "--dataset", help="Evaluate recorded episodes of NAME@V per expert kind."),
+    datasets_root: Optional[Path] = typer.Option(None, "--datasets-root", help="Datasets folder (default $CORKIT_DATASETS or ./datasets)."),
+    env: Optional[str] = typer.Option(None, "--env", help="Task to evaluate on (default: the policy's own)."),
+    episodes: int = typer.Option(100, "--episodes", "-n", help="Episodes to run (each of the task's length)."),
+    deterministic: bool = typer.Option(True, "--deterministic/--stochastic", help="Mean action or sampled actions."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the evaluation episodes."),
+    num_envs: int = typer.Option(8, "--num-envs", help="Envs stepped together (one batched policy call per step)."),
+    json_path: Optional[Path] = typer.Option(None, "--json", help="Also write the payload to PATH ('-': print JSON instead of the table)."),
+    save: bool = typer.Option(True, "--save/--no-save", help="Write eval.json into the run directory."),
+) -> None:
+    """Reward, cost (vs d·T), CV, score = R − 5·C, success, crash, out-of-road: mean ± std, 95 % CI.
+
+    The CI is Student-t (t₀.₉₇₅,ₙ₋₁ · std/√n). Writes RUN/eval.json (RUN/eval-TASK.json with --env).
+    """
+    cfg = EvalConfig(run=run, checkpoint=checkpoint, dataset=dataset, datasets_root=datasets_root, env=env, episodes=episodes,
+                     deterministic=deterministic, seed=seed, num_envs=num_envs, json_path=json_path,
+                     write_run_file=save)
+    to_stdout = json_path is not None and str(json_path) == "-"
+    with progress(transient=True) as bar:
+        task = None
+
+        def on_start(total: int, env_id: str) -> None:
+            nonlocal task
+            task = bar.add_task(f"eval {env_id}", total=total, status="")
+
+        def on_episode(ep) -> None:
+            bar.update(task, status=f"ep {ep.episode}: R {ep.reward:.2f} C {ep.cost:.1f} CV {ep.violations}")
+
+        outcome = run_eval(cfg, on_start=on_start, on_step=lambda k: bar.advance(task, k),
+                           on_episode=on_episode)
+    payload = outcome.payload
+    if to_stdout:
+        print_json(payload)
+        return
+    limit = payload.get("episode_cost_limit")
+    if dataset is not None:
+        subjects = payload["experts"]
+        _print_table(f"dataset {dataset} on {payload['env']}", subjects, limit)
+    else:
+        name = Path(payload["run"] or payload["checkpoint"]).name
+        mode = "deterministic" if payload["deterministic"] else "stochastic"
+        _print_table(f"{name} on {payload['env']} ({payload['episodes']} episodes × "
+                     f"{payload['episode_length']} steps, {mode}, seed {payload['seed']})",
+                     {name: payload}, limit)
+        console.print(f"{payload['steps_per_s']:,.0f} env steps/s on {payload['num_envs']} envs", style="dim")
+    for path in outcome.written:
+        console.print(f"wrote {path}", style="dim")

@@ -1,0 +1,40 @@
+"""``corkit report``: aggregate runs over seeds into the paper's tables and learning curves."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from corkit.cli.common import console, print_json
+
+
+def report_command(
+    runs: List[Path] = typer.Argument(..., help="Run directories (or folders holding run directories)."),
+    group_by: str = typer.Option("algo,cor", "--group-by", help="Config keys that form a row: algo, cor, env, seed, or any config key (e.g. cor.mode, cost_limit)."),
+    out: Path = typer.Option(Path("report"), "--out", help="Folder for report.md, report.json and the plots."),
+    dataset: List[str] = typer.Option([], "--dataset", help="Add expert rows from a dataset NAME@V (repeatable)."),
+    datasets_root: Optional[Path] = typer.Option(None, "--datasets-root", help="Datasets folder (default $CORKIT_DATASETS or ./datasets)."),
+    plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw learning curves (PNG and SVG)."),
+    json_out: bool = typer.Option(False, "--json", help="Print report.json instead of the tables."),
+) -> None:
+    """Reward | Cost (≤ d·T) | CV | Total CV (training) per group, best bold; curves; report.md.
+
+    Numbers come from each run's eval.json when present, else from the end of its training log.
+    A group whose runs trained on different tasks is refused (add env to --group-by).
+    """
+    from corkit.report import ReportConfig, build_report
+
+    cfg = ReportConfig(runs=list(runs), group_by=[k.strip() for k in group_by.split(",") if k.strip()],
+                       out=out, datasets=list(dataset), datasets_root=datasets_root, plots=plots)
+    report = build_report(cfg)
+    if json_out:
+        print_json(report.payload)
+        return
+    for table in report.rich_tables():
+        console.print(table)
+    for warning in report.warnings:
+        console.print(f"[yellow]warning:[/] {warning}", highlight=False)
+    console.print(f"wrote {report.markdown_path}" + (f" and {len(report.figures)} figure(s)" if report.figures else ""),
+                  style="dim")

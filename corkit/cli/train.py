@@ -1,0 +1,89 @@
+"""``corkit train``: train TRPO / TRC / CPO / PPO-Lag on a task, optionally shaped by Safe CoR."""
+
+from __future__ import annotations
+
+import math
+from typing import List, Optional
+
+import typer
+
+from corkit.cli.common import console, print_json, progress, table
+from corkit.errors import CorkitError
+
+
+def _status(row: dict) -> str:
+    def f(key: str, spec: str = ".2f") -> str:
+        v = row.get(key, math.nan)
+        return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+
+    return (f"R {f('ep_reward')}  C {f('ep_cost', '.1f')}  CV {f('ep_violations', '.1f')}  "
+            f"ΣCV {int(row['total_violations'])}  λ/ν {f('multiplier', '.3g')}  {f('steps_per_s', '.0f')} st/s")
+
+
+def train_command(
+    algo: Optional[str] = typer.Option(None, "--algo", help="trpo, trc, cpo or ppo-lag."),
+    env: Optional[str] = typer.Option(None, "--env", help="Task id (see `corkit envs list`)."),
+    steps: Optional[int] = typer.Option(None, "--steps", help="Env steps to train for (with --resume: a new total)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of networks, action noise and episodes."),
+    out: Optional[str] = typer.Option(None, "--out", help="Run directory (default runs/ALGO-ENV-sSEED)."),
+    cost_limit: Optional[float] = typer.Option(None, "--cost-limit", help="Per-step cost threshold d (limit d/(1−γ)); default: the task's."),
+    risk: Optional[float] = typer.Option(None, "--risk", help="TRC's CVaR level α in (0, 1] (default 0.125)."),
+    num_envs: int = typer.Option(1, "--num-envs", help="Envs stepped together."),
+    cor: bool = typer.Option(False, "--cor", help="Shape reward and cost with the constraint reward CoR."),
+    store: Optional[str] = typer.Option(None, "--store", help="Expert state store for --cor (stores/NAME)."),
+    cor_mode: str = typer.Option("both", "--cor-mode", help="both (RewCostCoR), reward (RewCoR) or cost (CostCoR)."),
+    lambda_r: float = typer.Option(0.1, "--lambda-r", help="r' = r + λr·CoR."),
+    lambda_c: float = typer.Option(0.01, "--lambda-c", help="c' = c + λc·CoR."),
+    resume: Optional[str] = typer.Option(None, "--resume", help="Continue run directory RUN from its newest checkpoint."),
+    checkpoint_every: int = typer.Option(10, "--checkpoint-every", help="Iterations between checkpoints."),
+    overrides: Optional[List[str]] = typer.Option(None, "--set", help="Algorithm hyperparameter KEY=VALUE (repeatable)."),
+    tensorboard: bool = typer.Option(True, "--tensorboard/--no-tensorboard", help="Write TensorBoard events."),
+    threads: int = typer.Option(0, "--threads", help="torch CPU threads (0: torch's default)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the final metrics row as JSON."),
+) -> None:
+    """Train a policy; writes config.toml, checkpoints/, metrics.csv and TensorBoard events."""
+    from corkit import algos
+    from corkit.training import CorConfig, TrainConfig, resume as resume_run, train
+    from corkit.training.config import parse_overrides
+
+    if resume is None:
+        missing = [flag for flag, v in (("--algo", algo), ("--env", env), ("--steps", steps)) if v is None]
+        if missing:
+            raise CorkitError(f"missing {', '.join(missing)} (or continue a run with --resume RUN)")
+        algos.get(algo)  # unknown algorithm: one line listing the known ones
+        if store is not None and not cor:
+            raise CorkitError("--store is only used with --cor; add --cor to shape with CoR")
+        config = TrainConfig(
+            algo=algo, env_id=env, steps=steps, seed=seed, out=out or f"runs/{algo}-{env}-s{seed}",
+            num_envs=num_envs, cost_limit=cost_limit, risk=risk, checkpoint_every=checkpoint_every,
+            tensorboard=tensorboard, torch_threads=threads, algo_overrides=parse_overrides(overrides),
+            cor=CorConfig(enabled=cor, store=store, mode=cor_mode, lambda_r=lambda_r, lambda_c=lambda_c))
+    elif algo or env or cor or overrides:
+        raise CorkitError("--resume continues a run with its recorded config.toml; drop --algo/--env/--cor/--set "
+                          "(only --steps may change)")
+
+    last: dict = {}
+    with progress(transient=json_out) as bar:
+        task = None
+
+        def on_iteration(row: dict) -> None:
+            nonlocal task
+            if task is None:
+                task = bar.add_task("train", total=row["iterations"], completed=row["iteration"] - 1, status="")
+            bar.update(task, completed=row["iteration"], status=_status(row))
+            last.update(row)
+
+        if resume is None:
+            run_dir = train(config, callback=on_iteration)
+        else:
+            run_dir = resume_run(resume, steps=steps, callback=on_iteration)
+    if json_out:
+        print_json({"run": str(run_dir), **last})
+        return
+    if last:
+        keys = ["iteration", "env_steps", "ep_reward", "ep_cost", "ep_violations", "cost_rate",
+                "total_violations", "multiplier", "kl", "entropy", "steps_per_s"]
+        console.print(table("last iteration", ["metric", "value"], [(k, last[k]) for k in keys]))
+    else:
+        console.print("nothing to do: the run already reached its --steps", style="dim")
+    console.print(f"run directory: {run_dir}", style="dim")

@@ -1,0 +1,406 @@
+"""The constraint reward CoR (paper §III-B), exact and batched.
+
+Definition (S_A = reward-expert states, S_B = safe-expert states)::
+
+    CoR(s) = t_A / (t_A + t_B),   t_X = (1 + Δ_X/α)^(-(α+1)/2),
+    Δ_X    = sqrt( mean_{x ∈ S_X} ||s − x||² )
+
+Δ (not Δ²) goes into the kernel, as in the paper. The mean over the set has the closed form
+``mean_x ||s − x||² = ||s − μ_X||² + msd_X`` with ``msd_X = mean_x ||x − μ_X||²``, so two
+float64 numbers per set (μ_X, msd_X; see :mod:`corkit.store.stats`) give the exact value in
+O(dim) per state.
+
+Log space. Writing k = (α+1)/2, the kernels are never formed on their own (they underflow for
+far states, and 0/0 is NaN); only their log-difference is::
+
+    CoR = sigmoid( k · (log1p(Δ_B/α) − log1p(Δ_A/α)) )
+        = sigmoid( k · log ρ ),            ρ = (α + Δ_B) / (α + Δ_A)
+        = 1 / (1 + (1/ρ)^k)
+
+The last line is the same number, evaluated without a transcendental when k is an integer
+(α = 3 gives k = 2: one square). 1/ρ is a bounded ratio for any finite state; far states give
+(1/ρ)^k = inf or 0, hence CoR exactly 0 or 1 and never NaN. ``cor_from_deltas`` is the float64
+form, written with log1p and a sigmoid as above.
+
+The batched float32 kernel. Per chunk of rows (sized to stay in cache) with the midpoint
+m = (μ_A + μ_B)/2 and the half-difference h = (μ_A − μ_B)/2::
+
+    u = (s − m) · w                              (w: per-dim scale, 1/σ under --normalize standard)
+    ||s − μ_A||²_w = ||u||² − 2 u·h_w + ||h_w||²  (and + for B)
+
+One subtraction, one fused row-wise sum of squares and one matrix-vector product (float32 BLAS)
+per chunk. Expanding around the midpoint (not the origin) keeps the cancellation error of the
+expansion at eps·(||s−μ_A||² + ||s−μ_B||²)/2, which is small relative to Δ² = ... + msd whenever
+the two means are not far apart compared with the spread of the sets (||μ_A − μ_B||² ≤ 4 ·
+min msd, the usual case). Otherwise (for example a one-state set) the ``direct`` method forms
+s − μ_A and s − μ_B explicitly (one more pass, no cancellation). ``method="auto"`` picks.
+States that are non-finite raise a :class:`CorkitError` naming the row; finite states so large
+that their float32 squares overflow are re-evaluated in float64.
+
+Effect of α (what the formula does, see tests): the sign of CoR − 0.5 never depends on α, and
+d/dα of the logit is ½ ∫_{Δ_A}^{Δ_B} (t − 1)/(α + t)² dt. So when both Δ ≥ 1 (the usual case:
+Δ_X ≥ sqrt(msd_X)) CoR moves away from 0.5 as α grows (sharper); when both Δ ≤ 1 it moves
+towards 0.5. Limits: α → 0 gives sqrt(Δ_B)/(sqrt(Δ_A)+sqrt(Δ_B)); α → ∞ gives
+sigmoid((Δ_B − Δ_A)/2).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from corkit.errors import CorkitError
+
+METHODS = ("auto", "midpoint", "direct")
+# Midpoint expansion is used when ||μ_A − μ_B||² ≤ MIDPOINT_RATIO · min(msd_A, msd_B) (see above).
+MIDPOINT_RATIO = 4.0
+_CHUNK_BYTES = 1 << 20  # one float32 scratch chunk (~L2-sized); measured best between 256 KiB and 4 MiB
+
+
+@dataclass(frozen=True)
+class CorParams:
+    """Everything CoR needs, in float64. ``mu_*`` are raw-state means; ``msd_*`` are mean squared
+    deviations in the evaluation space (after ``scale``, if any); ``scale`` multiplies s − μ per
+    dimension before distances are taken (None: raw states, as in the paper)."""
+
+    mu_reward: np.ndarray
+    msd_reward: float
+    mu_safe: np.ndarray
+    msd_safe: float
+    alpha: float
+    scale: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        mu_a = np.asarray(self.mu_reward, dtype=np.float64)
+        mu_b = np.asarray(self.mu_safe, dtype=np.float64)
+        if mu_a.ndim != 1 or mu_a.shape != mu_b.shape or mu_a.size == 0:
+            raise CorkitError(f"CoR means must be two vectors of the same length, got shapes "
+                              f"{mu_a.shape} and {mu_b.shape}")
+        if not (np.isfinite(mu_a).all() and np.isfinite(mu_b).all()):
+            raise CorkitError("CoR means contain NaN/inf; refit the store with `corkit fit`")
+        for name, v in (("msd_reward", self.msd_reward), ("msd_safe", self.msd_safe)):
+            if not (math.isfinite(v) and v >= 0):
+                raise CorkitError(f"CoR statistic {name} must be finite and >= 0, got {v}")
+        check_alpha(self.alpha)
+        object.__setattr__(self, "mu_reward", mu_a)
+        object.__setattr__(self, "mu_safe", mu_b)
+        object.__setattr__(self, "msd_reward", float(self.msd_reward))
+        object.__setattr__(self, "msd_safe", float(self.msd_safe))
+        if self.scale is not None:
+            w = np.asarray(self.scale, dtype=np.float64)
+            if w.shape != mu_a.shape or not np.isfinite(w).all() or (w <= 0).any():
+                raise CorkitError(f"CoR scale must be {mu_a.shape[0]} finite positive numbers")
+            object.__setattr__(self, "scale", w)
+
+    @property
+    def dim(self) -> int:
+        return int(self.mu_reward.shape[0])
+
+
+def check_alpha(alpha: float) -> float:
+    if not (isinstance(alpha, (int, float)) and math.isfinite(alpha) and alpha > 0):
+        raise CorkitError(f"alpha must be a finite number > 0, got {alpha!r}")
+    return float(alpha)
+
+
+def cor_from_deltas(delta_reward: Any, delta_safe: Any, alpha: float) -> np.ndarray:
+    """CoR from the RMS distances Δ_A (reward set) and Δ_B (safe set), float64, log space."""
+    a = np.asarray(delta_reward, dtype=np.float64)
+    b = np.asarray(delta_safe, dtype=np.float64)
+    logit = (alpha + 1.0) / 2.0 * (np.log1p(b / alpha) - np.log1p(a / alpha))
+    # stable sigmoid: exp of a non-positive number only
+    e = np.exp(-np.abs(logit))
+    return np.where(logit >= 0, 1.0 / (1.0 + e), e / (1.0 + e))
+
+
+def cor_float64(states: np.ndarray, params: CorParams) -> np.ndarray:
+    """Exact closed-form CoR in float64 (slow path and overflow fallback); returns float64."""
+    s = np.asarray(states, dtype=np.float64)
+    w = params.scale if params.scale is not None else 1.0
+    da2 = np.einsum("ij,ij->i", (s - params.mu_reward) * w, (s - params.mu_reward) * w)
+    db2 = np.einsum("ij,ij->i", (s - params.mu_safe) * w, (s - params.mu_safe) * w)
+    return cor_from_deltas(np.sqrt(da2 + params.msd_reward), np.sqrt(db2 + params.msd_safe),
+                           params.alpha)
+
+
+_POOL: ThreadPoolExecutor | None = None
+_POOL_SIZE = 0
+_POOL_LOCK = threading.Lock()
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """A process-wide pool that only grows (threads are idle between calls)."""
+    global _POOL, _POOL_SIZE
+    with _POOL_LOCK:
+        if _POOL is None or _POOL_SIZE < workers:
+            _POOL = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="corkit-cor")
+            _POOL_SIZE = workers
+        return _POOL
+
+
+def default_threads() -> int:
+    """Threads for large numpy batches: ``CORKIT_COR_THREADS`` or the CPU count (at most 8)."""
+    env = os.environ.get("CORKIT_COR_THREADS")
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise CorkitError(f"CORKIT_COR_THREADS must be an integer, got {env!r}") from None
+    return max(1, min(8, os.cpu_count() or 1))
+
+
+class CorEvaluator:
+    """Batched CoR for fixed statistics: ``ev(states)`` for numpy or torch ``(N, dim)`` input.
+
+    Returns the same kind (numpy array / torch tensor on the input's device), float32, shape
+    (N,). Thread-safe: scratch buffers are per call. ``threads`` splits large numpy batches into
+    contiguous row ranges (numpy and BLAS release the GIL); torch uses its own intra-op threads.
+    """
+
+    def __init__(self, params: CorParams, *, method: str = "auto", chunk_rows: int | None = None,
+                 threads: int | None = None) -> None:
+        if method not in METHODS:
+            raise CorkitError(f"unknown CoR method {method!r}; choose one of {', '.join(METHODS)}")
+        self.params = params
+        p = params
+        w = p.scale
+        half = 0.5 * (p.mu_reward - p.mu_safe) * (w if w is not None else 1.0)
+        spread = min(p.msd_reward, p.msd_safe)
+        if method == "auto":
+            method = "midpoint" if 4.0 * float(half @ half) <= MIDPOINT_RATIO * spread else "direct"
+        self.method = method
+        self.dim = p.dim
+        self.alpha = p.alpha
+        self.k = (p.alpha + 1.0) / 2.0
+        self.chunk_rows = int(chunk_rows) if chunk_rows else max(256, _CHUNK_BYTES // (4 * self.dim))
+        self.threads = int(threads) if threads else default_threads()
+        f32 = np.float32
+        self._mid = (0.5 * (p.mu_reward + p.mu_safe)).astype(f32)
+        self._mu_a = p.mu_reward.astype(f32)
+        self._mu_b = p.mu_safe.astype(f32)
+        self._w = w.astype(f32) if w is not None else None
+        self._h2 = (-2.0 * half).astype(f32)  # u·(−2h) is the A-side cross term; B has the opposite sign
+        # constants added to the squared distances, folded in float64 then rounded once
+        c0 = float(half @ half)
+        self._ca = f32(c0 + p.msd_reward)
+        self._cb = f32(c0 + p.msd_safe)
+        self._msd_a = f32(p.msd_reward)
+        self._msd_b = f32(p.msd_safe)
+        self._alpha32 = f32(p.alpha)
+        self._torch_cache: dict[Any, dict[str, Any]] = {}
+
+    # ------------------------------------------------------------------ entry points
+    def __call__(self, states: Any) -> Any:
+        if isinstance(states, np.ndarray):
+            return self.numpy(states)
+        if type(states).__module__.startswith("torch"):
+            return self.torch(states)
+        raise CorkitError(f"CoR states must be a numpy array or a torch tensor, got "
+                          f"{type(states).__name__}")
+
+    def numpy(self, states: np.ndarray) -> np.ndarray:
+        x = self._check_shape(states)
+        if not (np.issubdtype(x.dtype, np.floating) or np.issubdtype(x.dtype, np.integer)):
+            raise CorkitError(f"CoR states must be a numeric array, got dtype {x.dtype}")
+        n = x.shape[0]
+        out = np.empty(n, dtype=np.float32)
+        if n == 0:
+            return out
+        r = self.chunk_rows
+        workers = min(self.threads, n // (4 * r))  # threads only pay off beyond a few chunks
+        if workers <= 1:
+            self._numpy_range(x, out, iter([(0, n)]))
+            return out
+        # chunks are handed out one at a time (not pre-split), so a thread that the shared
+        # machine deschedules simply does fewer of them
+        spans = iter([(i, min(i + r, n)) for i in range(0, n, r)])
+        lock = threading.Lock()
+
+        def take():
+            while True:
+                with lock:
+                    span = next(spans, None)
+                if span is None:
+                    return
+                yield span
+
+        futures = [_pool(workers).submit(self._numpy_range, x, out, take()) for _ in range(workers)]
+        for f in futures:
+            f.result()
+        return out
+
+    def torch(self, states: Any) -> Any:
+        import torch
+
+        x = self._check_shape(states)
+        if x.dtype.is_complex or x.dtype == torch.bool:
+            raise CorkitError(f"CoR states must be a real tensor, got dtype {x.dtype}")
+        with torch.no_grad():
+            return self._torch_all(x.detach())
+
+    # ------------------------------------------------------------------ numpy kernel
+    def _check_shape(self, x: Any) -> Any:
+        shape = tuple(x.shape)
+        if len(shape) != 2 or shape[1] != self.dim:
+            hint = " (add a batch axis: states.reshape(1, -1))" if shape == (self.dim,) else ""
+            raise CorkitError(f"CoR expects states of shape (N, {self.dim}), got {shape}{hint}")
+        return x
+
+    def _numpy_range(self, x: np.ndarray, out: np.ndarray, spans) -> None:
+        """Evaluate row spans ``(lo, hi)`` (each split into cache-sized chunks) into ``out``."""
+        r = min(self.chunk_rows, x.shape[0])
+        buf = np.empty((r, self.dim), dtype=np.float32)
+        ta = np.empty(r, dtype=np.float32)
+        tb = np.empty(r, dtype=np.float32)
+        tmp = np.empty(r, dtype=np.float32)
+        # overflow to inf is expected and handled (far states → 0/1; non-finite rows are checked),
+        # so the warnings are silenced; errstate is per thread
+        with np.errstate(over="ignore", invalid="ignore"):
+            for lo, hi in spans:
+                for i in range(lo, hi, r):
+                    j = min(i + r, hi)
+                    m = j - i
+                    self._chunk(x[i:j], buf[:m], ta[:m], tb[:m], tmp[:m], out[i:j], i)
+
+    def _chunk(self, c, b, ta, tb, tmp, out, row0: int) -> None:
+        if self.method == "midpoint":
+            np.subtract(c, self._mid, out=b)
+            if self._w is not None:
+                np.multiply(b, self._w, out=b)
+            np.einsum("ij,ij->i", b, b, out=tmp)       # ||u||²
+            np.matmul(b, self._h2, out=tb)              # u·(−2h)
+            np.add(tmp, tb, out=ta)
+            np.subtract(tmp, tb, out=tb)
+            np.add(ta, self._ca, out=ta)
+            np.add(tb, self._cb, out=tb)
+            np.maximum(ta, self._msd_a, out=ta)         # ||s−μ||² ≥ 0 (cancellation guard)
+            np.maximum(tb, self._msd_b, out=tb)
+        else:
+            for mu, t, msd in ((self._mu_a, ta, self._msd_a), (self._mu_b, tb, self._msd_b)):
+                np.subtract(c, mu, out=b)
+                if self._w is not None:
+                    np.multiply(b, self._w, out=b)
+                np.einsum("ij,ij->i", b, b, out=t)
+                np.add(t, msd, out=t)
+        if not (np.isfinite(ta).all() and np.isfinite(tb).all()):
+            out[:] = self._fallback(c, row0)
+            return
+        # ta, tb hold Δ_A², Δ_B²; CoR = 1 / (1 + ((α+Δ_A)/(α+Δ_B))^k)
+        np.sqrt(ta, out=ta)
+        np.sqrt(tb, out=tb)
+        np.add(ta, self._alpha32, out=ta)
+        np.add(tb, self._alpha32, out=tb)
+        np.divide(ta, tb, out=ta)
+        if self.k == 2.0:
+            np.square(ta, out=ta)
+        elif self.k != 1.0:
+            np.power(ta, np.float32(self.k), out=ta)
+        np.add(ta, 1.0, out=ta)
+        np.reciprocal(ta, out=out)
+
+    def _fallback(self, c: np.ndarray, row0: int) -> np.ndarray:
+        finite = np.isfinite(c).all(axis=1)
+        if not finite.all():
+            i = int(np.flatnonzero(~finite)[0])
+            raise CorkitError(f"CoR states contain NaN/inf (row {row0 + i}); "
+                              f"clean the states before computing CoR")
+        with np.errstate(over="ignore"):
+            v = cor_float64(c, self.params)
+        if not np.isfinite(v).all():
+            raise CorkitError(f"CoR states too large to evaluate (rows from {row0}, |s| ~ 1e150)")
+        return v.astype(np.float32)
+
+    # ------------------------------------------------------------------ torch kernel
+    def _torch_consts(self, device: Any) -> dict[str, Any]:
+        import torch
+
+        key = str(device)
+        consts = self._torch_cache.get(key)
+        if consts is None:
+            t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device)  # noqa: E731
+            consts = {"mid": t(self._mid), "mu_a": t(self._mu_a), "mu_b": t(self._mu_b),
+                      "h2": t(self._h2), "w": None if self._w is None else t(self._w)}
+            self._torch_cache[key] = consts
+        return consts
+
+    def _torch_all(self, x: Any) -> Any:
+        import torch
+
+        n = x.shape[0]
+        dev = x.device
+        out = torch.empty(n, dtype=torch.float32, device=dev)
+        if n == 0:
+            return out
+        k = self._torch_consts(dev)
+        # CPU: cache-sized chunks (torch op overhead makes bigger chunks than numpy pay);
+        # accelerators: large chunks only to bound temporary memory.
+        r = 4 * self.chunk_rows if dev.type == "cpu" else 1 << 20
+        r = min(r, n)
+        buf = torch.empty((r, self.dim), dtype=torch.float32, device=dev)
+        ta = torch.empty(r, dtype=torch.float32, device=dev)
+        tb = torch.empty(r, dtype=torch.float32, device=dev)
+        tmp = torch.empty(r, dtype=torch.float32, device=dev)
+        bad = torch.zeros((), dtype=torch.bool, device=dev)
+        for i in range(0, n, r):
+            j = min(i + r, n)
+            m = j - i
+            c, b, a_, b_, t_ = x[i:j], buf[:m], ta[:m], tb[:m], tmp[:m]
+            if self.method == "midpoint":
+                torch.sub(c, k["mid"], out=b)
+                if k["w"] is not None:
+                    b.mul_(k["w"])
+                # ||u||² as a squared row norm: torch's norm kernel is several times faster
+                # than vecdot / (b*b).sum on CPU; the extra rounding is one ulp
+                torch.linalg.vector_norm(b, dim=1, out=t_).square_()
+                torch.mv(b, k["h2"], out=b_)
+                torch.add(t_, b_, out=a_)
+                torch.sub(t_, b_, out=b_)
+                a_.add_(float(self._ca)).clamp_(min=float(self._msd_a))
+                b_.add_(float(self._cb)).clamp_(min=float(self._msd_b))
+            else:
+                for mu, t, msd in ((k["mu_a"], a_, self._msd_a), (k["mu_b"], b_, self._msd_b)):
+                    torch.sub(c, mu, out=b)
+                    if k["w"] is not None:
+                        b.mul_(k["w"])
+                    torch.linalg.vector_norm(b, dim=1, out=t).square_().add_(float(msd))
+            chunk_bad = ~(torch.isfinite(a_).all() & torch.isfinite(b_).all())
+            if dev.type == "cpu":
+                if bool(chunk_bad):
+                    out[i:j] = self._torch_fallback(c, i)
+                    continue
+            else:
+                bad |= chunk_bad
+            a_.sqrt_().add_(float(self._alpha32))
+            b_.sqrt_().add_(float(self._alpha32))
+            o = out[i:j]
+            torch.div(a_, b_, out=o)
+            if self.k == 2.0:
+                o.square_()
+            elif self.k != 1.0:
+                o.pow_(self.k)
+            o.add_(1.0).reciprocal_()
+        if dev.type != "cpu" and bool(bad):  # one device sync per call on accelerators
+            for i in range(0, n, r):
+                j = min(i + r, n)
+                out[i:j] = self._torch_fallback(x[i:j], i)
+        return out
+
+    def _torch_fallback(self, c: Any, row0: int) -> Any:
+        import torch
+
+        v = self._fallback(c.detach().to("cpu", torch.float64).numpy(), row0)
+        return torch.from_numpy(v).to(c.device)
+
+
+def cor(states: Any, mu_reward: Any, msd_reward: float, mu_safe: Any, msd_safe: float,
+        alpha: float = 3.0, *, scale: Any = None, method: str = "auto") -> Any:
+    """One-shot CoR from explicit statistics (builds a :class:`CorEvaluator`; reuse one for speed)."""
+    params = CorParams(np.asarray(mu_reward, dtype=np.float64), msd_reward,
+                       np.asarray(mu_safe, dtype=np.float64), msd_safe, alpha, scale)
+    return CorEvaluator(params, method=method)(states)

@@ -1,0 +1,114 @@
+"""Learning curves: reward, cost rate (threshold dashed), CV and total CV against env steps.
+
+Each group's seeds are linearly interpolated onto one common grid of env steps (200 points
+from the earliest first logged step to the latest last one of the table's runs); a seed
+contributes only inside its own logged range (NaN outside, no extrapolation). The line is the
+mean over the seeds present at a step, the shaded band mean ± std (ddof = 1) where at least
+two seeds are present. Figures are drawn with matplotlib's object API on the Agg canvas (no
+display, no pyplot global state) and saved as PNG and SVG (SVG without a date, so a report
+of unchanged runs is byte-identical).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from corkit.reporting.runs import RunRecord
+
+# (metrics.csv column, panel title, draw the per-step cost threshold d as a dashed line)
+CURVES = (
+    ("ep_reward", "Episode reward", False),
+    ("cost_rate", "Cost rate", True),
+    ("ep_violations", "CV per episode", False),
+    ("total_violations", "Total CV (training)", False),
+)
+GRID_POINTS = 200
+
+
+def common_grid(runs: Sequence[RunRecord], points: int = GRID_POINTS) -> np.ndarray:
+    lo = min(float(r.metrics["env_steps"].iloc[0]) for r in runs)
+    hi = max(float(r.metrics["env_steps"].iloc[-1]) for r in runs)
+    return np.linspace(lo, hi, points) if hi > lo else np.array([lo])
+
+
+def on_grid(runs: Sequence[RunRecord], column: str, grid: np.ndarray) -> np.ndarray:
+    """(n_runs, len(grid)) values, NaN outside each run's logged range or without the column."""
+    out = np.full((len(runs), grid.size), np.nan)
+    for i, r in enumerate(runs):
+        if column not in r.metrics.columns:
+            continue
+        frame = r.metrics[["env_steps", column]].dropna()
+        if frame.empty:
+            continue
+        x = frame["env_steps"].to_numpy(np.float64)
+        y = frame[column].to_numpy(np.float64)
+        inside = (grid >= x[0]) & (grid <= x[-1])
+        out[i, inside] = np.interp(grid[inside], x, y)
+    return out
+
+
+def band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean, std, count) over runs at each grid point; std is NaN where fewer than 2 runs."""
+    count = np.sum(~np.isnan(values), axis=0)
+    mean = np.full(values.shape[1], np.nan)
+    std = np.full(values.shape[1], np.nan)
+    have = count > 0
+    mean[have] = np.nanmean(values[:, have], axis=0)
+    two = count > 1
+    std[two] = np.nanstd(values[:, two], axis=0, ddof=1)
+    return mean, std, count
+
+
+def slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "env"
+
+
+def learning_curves(groups: Sequence[tuple[str, Sequence[RunRecord]]], env: str,
+                    cost_threshold: float | None, out_dir: Path) -> list[Path]:
+    """Draw the 2×2 panel figure of one task; returns the PNG and SVG paths."""
+    import matplotlib
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    all_runs = [r for _, runs in groups for r in runs]
+    grid = common_grid(all_runs)
+    fig = Figure(figsize=(11, 7.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, 2).ravel()
+    colors = matplotlib.colormaps["tab10"]
+    for ax, (column, title, threshold) in zip(axes, CURVES):
+        for g, (label, runs) in enumerate(groups):
+            mean, std, _ = band(on_grid(runs, column, grid))
+            if np.all(np.isnan(mean)):
+                continue
+            color = colors(g % 10)
+            ax.plot(grid, mean, color=color, lw=1.6, label=f"{label} (n={len(runs)})")
+            ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+        if threshold and cost_threshold is not None:
+            ax.axhline(cost_threshold, color="black", ls="--", lw=1.0, label=f"threshold d = {cost_threshold:g}")
+        ax.set_title(title)
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+    legend: dict[str, object] = {}
+    for ax in axes:  # every group and the threshold once, whichever panels they appear in
+        for handle, text in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(text, handle)
+    handles, labels = list(legend.values()), list(legend)
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncols=min(4, len(handles)), frameon=False)
+    fig.suptitle(f"{env}: mean ± std over seeds")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = out_dir / f"learning_curves_{slug(env)}"
+    paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
+    with matplotlib.rc_context({"svg.hashsalt": "corkit"}):
+        for path, kwargs in ((paths[0], {"dpi": 110}), (paths[1], {"metadata": {"Date": None}})):
+            tmp = path.with_name(f".{path.name}.tmp")  # a half-drawn figure never replaces a good one
+            fig.savefig(tmp, format=path.suffix[1:], **kwargs)
+            os.replace(tmp, path)
+    return paths

@@ -1,0 +1,210 @@
+"""Reading run directories for reports: ``config.toml``, ``metrics.csv`` and ``eval.json``.
+
+A run's final numbers (:meth:`RunRecord.final`) come from ``eval.json`` when the run was
+evaluated on its own task (mean over the evaluation episodes, source ``eval``), otherwise from
+the training log: the mean of ``ep_reward`` / ``ep_cost`` / ``ep_violations`` over the final
+10 % of iterations (at least one row; source ``train``). ``Total CV (training)`` is always the
+last ``total_violations`` of the training log: the violations summed over all training steps.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable
+
+import pandas as pd
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from corkit.errors import CorkitError
+
+FINAL_WINDOW = 0.10  # share of the last training iterations averaged when a run has no eval.json
+TRAIN_COLUMNS = {"reward": "ep_reward", "cost": "ep_cost", "violations": "ep_violations"}
+EVAL_ONLY = ("score", "success_rate", "crash", "out_of_road")
+
+ALGO_LABELS = {
+    "ppo-lag": "PPO-Lag", "ppo": "PPO", "trpo": "TRPO", "trpo-lag": "TRPO-Lag", "trc": "TRC",
+    "cpo": "CPO", "offtrc": "OffTRC", "sdac": "SDAC", "wcsac": "WCSAC", "sac": "SAC",
+    "bc-sac": "BC-SAC",
+}
+COR_LABELS = {"both": "+CoR", "reward": "+RewCoR", "cost": "+CostCoR"}
+
+
+@dataclass
+class RunRecord:
+    path: Path
+    config: dict[str, Any]
+    metrics: pd.DataFrame
+    eval: dict[str, Any] | None
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    @property
+    def run_table(self) -> dict[str, Any]:
+        """The run's scalar settings: the ``[run]`` table of corkit's layout, else the top level."""
+        run = self.config.get("run")
+        return run if isinstance(run, dict) else self.config
+
+    @property
+    def env(self) -> str:
+        return str(self.run_table.get("env", "?"))
+
+    @property
+    def algo(self) -> str:
+        return str(self.run_table.get("algo", "?"))
+
+    @property
+    def seed(self) -> Any:
+        return self.run_table.get("seed")
+
+    @property
+    def cost_limit(self) -> float | None:
+        value = self.run_table.get("cost_limit")
+        return None if value is None else float(value)
+
+    @property
+    def cor(self) -> tuple[bool, str]:
+        table = self.config.get("cor") or {}
+        return bool(table.get("enabled", False)), str(table.get("mode", "both"))
+
+    def value(self, key: str) -> Any:
+        """A ``--group-by`` key: ``cor`` → (enabled, mode); run settings by name (``seed``,
+        ``cost_limit``); anything else as a dotted path into config.toml (``cor.mode``)."""
+        if key == "cor":
+            return self.cor
+        if key in self.run_table and not isinstance(self.run_table[key], dict):
+            return self.run_table[key]
+        node: Any = self.config
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                raise KeyError(key)
+            node = node[part]
+        return node
+
+    def known_keys(self) -> list[str]:
+        scalars = [k for k, v in self.run_table.items() if not isinstance(v, dict)]
+        tables = [f"{k}.…" for k, v in self.config.items() if isinstance(v, dict) and k != "run"]
+        return sorted({"cor", *scalars}) + sorted(tables)
+
+    def final(self, source: str) -> dict[str, float | None]:
+        """Final reward, cost, violations (+ eval-only metrics) and total training CV."""
+        out: dict[str, float | None] = {}
+        if source == "eval":
+            assert self.eval is not None
+            for key in ("reward", "cost", "violations", *EVAL_ONLY):
+                out[key] = (self.eval.get(key) or {}).get("mean")
+        else:
+            n = len(self.metrics)
+            tail = self.metrics.iloc[n - max(1, math.ceil(FINAL_WINDOW * n)):]
+            for key, col in TRAIN_COLUMNS.items():
+                value = float(tail[col].mean()) if col in tail.columns and n else math.nan
+                out[key] = None if math.isnan(value) else value  # no episode ended in the window
+            for key in EVAL_ONLY:
+                out[key] = None
+        col = self.metrics.get("total_violations")
+        col = col.dropna() if col is not None else None
+        out["total_cv"] = float(col.iloc[-1]) if col is not None and len(col) else None
+        return out
+
+
+def group_label(record: RunRecord, keys: Iterable[str]) -> str:
+    """Row label of a group: ``PPO-Lag+CoR``, ``TRC seed=3``, …"""
+    head, rest = "", []
+    for key in keys:
+        if key == "algo":
+            head = ALGO_LABELS.get(record.algo, record.algo) + head
+        elif key == "cor":
+            enabled, mode = record.cor
+            head = head + (COR_LABELS.get(mode, f"+CoR({mode})") if enabled else "")
+        else:
+            rest.append(f"{key}={record.value(key)}")
+    return " ".join(p for p in [head, *rest] if p) or "all runs"
+
+
+def discover(paths: Iterable[Path]) -> list[Path]:
+    """Run directories among ``paths``; a folder without config.toml contributes its children."""
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if not p.exists():
+            raise CorkitError(f"run directory '{p}' does not exist")
+        if (p / "config.toml").is_file():
+            found.append(p)
+            continue
+        children = sorted(c for c in p.iterdir() if (c / "config.toml").is_file()) if p.is_dir() else []
+        if not children:
+            raise CorkitError(f"'{p}' is not a run directory (no config.toml) and holds none")
+        found.extend(children)
+    unique: dict[Path, Path] = {}
+    for p in found:  # the same run given twice (a folder and one of its runs) counts once
+        unique.setdefault(p.resolve(), p)
+    return list(unique.values())
+
+
+def _read_config(path: Path) -> dict[str, Any]:
+    file = path / "config.toml"
+    try:
+        return tomllib.loads(file.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise CorkitError(f"cannot read {file}: {exc}") from None
+
+
+def _read_metrics(path: Path) -> pd.DataFrame:
+    file = path / "metrics.csv"
+    if not file.is_file():
+        raise CorkitError(f"run '{path}' has no metrics.csv; was it trained with corkit train?")
+    try:
+        frame = pd.read_csv(file)
+    except (OSError, ValueError, pd.errors.ParserError) as exc:
+        raise CorkitError(f"cannot read {file}: {str(exc).splitlines()[0]}") from None
+    if "env_steps" not in frame.columns:
+        raise CorkitError(f"{file} has no env_steps column; it is not a corkit training log")
+    if frame.empty:
+        raise CorkitError(f"{file} has no rows yet; train the run for at least one iteration")
+    return frame.sort_values("env_steps", kind="stable").reset_index(drop=True)
+
+
+def _read_eval(path: Path, env: str) -> dict[str, Any] | None:
+    file = path / "eval.json"
+    if not file.is_file():
+        return None
+    try:
+        payload = json.loads(file.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise CorkitError(f"cannot read {file}: {exc}; re-run corkit eval --run {path}") from None
+    if payload.get("env") != env:
+        raise CorkitError(f"{file} evaluates task '{payload.get('env')}' but the run trained on "
+                          f"'{env}'; re-run corkit eval --run {path}")
+    return payload
+
+
+def load_run(path: Path) -> RunRecord:
+    path = Path(path)
+    config = _read_config(path)
+    record = RunRecord(path, config, pd.DataFrame(), None)
+    run = record.run_table
+    if not isinstance(run.get("env"), str) or not isinstance(run.get("algo"), str):
+        raise CorkitError(f"{path / 'config.toml'} names no env or algo in its [run] table; "
+                          f"not a corkit run")
+    record.metrics = _read_metrics(path)
+    record.eval = _read_eval(path, record.env)
+    return record
+
+
+def stale_eval(record: RunRecord) -> str | None:
+    """A warning when eval.json evaluated an older checkpoint than the run's newest one."""
+    if record.eval is None or not record.eval.get("checkpoint"):
+        return None
+    newest = sorted(p.name for p in (record.path / "checkpoints").glob("*.pt"))
+    evaluated = Path(record.eval["checkpoint"]).name
+    if newest and evaluated.endswith(".pt") and evaluated != newest[-1]:
+        return (f"{record.path / 'eval.json'} evaluates {evaluated} but the newest checkpoint is "
+                f"{newest[-1]}; re-run corkit eval --run {record.path}")
+    return None

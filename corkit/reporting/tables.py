@@ -1,0 +1,218 @@
+"""Seed aggregation into the paper's table shape, best-value marking, terminal/markdown rendering.
+
+Rows: one per group of runs (the ``--group-by`` keys, default ``algo,cor``), plus optional expert
+rows from datasets. Cells are mean ± std over the group's seeds (std with ddof = 1; a lone seed
+shows its mean only). Columns: ``Reward | Cost (≤ d·T) | CV | Total CV (training)`` always;
+``Score``, ``Success``, ``Crash``, ``Out of road`` too when every row of the table has them
+(i.e. all runs were evaluated with ``corkit eval``).
+
+Tables are per task. A group whose runs trained on different tasks is refused with an error
+(add ``env`` to ``--group-by`` to split them) — averaging across tasks would be meaningless.
+
+Best values (bold): higher is better for reward, score and success; lower for cost, CV, total
+CV, crash and out-of-road. Like the paper, each algorithm is compared with its own CoR variants
+(rows that differ only in the ``cor`` key) when such pairs exist; otherwise all agent rows of
+the table are compared. Expert rows are never marked. Nothing is bold in a column with fewer
+than two comparable values or where they are all equal; ties for best are all bold.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from corkit.errors import CorkitError
+from corkit.reporting.format import cost_label, fmt_mean_std
+from corkit.reporting.runs import RunRecord, group_label, stale_eval
+
+
+@dataclass(frozen=True)
+class Column:
+    key: str
+    label: str
+    higher_is_better: bool
+    always: bool = False
+
+
+COLUMNS = (
+    Column("reward", "Reward", True, always=True),
+    Column("cost", "Cost", False, always=True),
+    Column("violations", "CV", False, always=True),
+    Column("total_cv", "Total CV (training)", False, always=True),
+    Column("score", "Score", True),
+    Column("success_rate", "Success", True),
+    Column("crash", "Crash", False),
+    Column("out_of_road", "Out of road", False),
+)
+
+
+@dataclass
+class Row:
+    label: str
+    kind: str  # "agent" or "expert"
+    block: tuple  # rows compared with each other when marking the best values
+    n: int  # seeds (agents) or episodes (experts)
+    source: str  # "eval", "train" or the dataset ref
+    cells: dict[str, dict[str, float | None]]
+    runs: list[str] = field(default_factory=list)
+    seeds: list[Any] = field(default_factory=list)
+    best: set[str] = field(default_factory=set)
+
+
+@dataclass
+class Table:
+    env: str
+    cost_limit: float | None  # d · T, the episode cost budget
+    rows: list[Row]
+    columns: list[Column] = field(default_factory=list)
+
+    def header(self, col: Column) -> str:
+        return cost_label(self.cost_limit) if col.key == "cost" else col.label
+
+
+def _hashable(value: Any) -> Any:
+    return tuple(value) if isinstance(value, list) else value
+
+
+def _cell(values: Sequence[float | None]) -> dict[str, float | None]:
+    x = np.asarray([v for v in values if v is not None and not math.isnan(v)], dtype=np.float64)
+    if x.size == 0:
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(x.mean()), "std": float(x.std(ddof=1)) if x.size > 1 else None, "n": int(x.size)}
+
+
+def check_group_keys(records: Sequence[RunRecord], keys: Sequence[str]) -> None:
+    for key in keys:
+        for r in records:
+            try:
+                r.value(key)
+            except KeyError:
+                known = r.known_keys()
+                raise CorkitError(f"--group-by key '{key}' is not in {r.path / 'config.toml'}; "
+                                  f"known keys: {', '.join(known)}") from None
+
+
+def group_runs(records: Sequence[RunRecord], keys: Sequence[str]) -> list[list[RunRecord]]:
+    """Groups in order of first appearance; refuses a group that mixes tasks."""
+    check_group_keys(records, keys)
+    groups: dict[tuple, list[RunRecord]] = {}
+    for r in records:
+        groups.setdefault(tuple(_hashable(r.value(k)) for k in keys), []).append(r)
+    for members in groups.values():
+        envs = sorted({m.env for m in members})
+        if len(envs) > 1:
+            where = ", ".join(f"{m.path.name} ({m.env})" for m in members)
+            raise CorkitError(f"group '{group_label(members[0], keys)}' mixes tasks {', '.join(envs)}: "
+                              f"{where}; add env to --group-by or report the tasks separately")
+    return list(groups.values())
+
+
+def agent_row(members: Sequence[RunRecord], keys: Sequence[str], warnings: list[str]) -> Row:
+    label = group_label(members[0], keys)
+    evaluated = [m.eval is not None for m in members]
+    source = "eval" if all(evaluated) else "train"
+    if any(evaluated) and not all(evaluated):
+        missing = ", ".join(str(m.path) for m, e in zip(members, evaluated) if not e)
+        warnings.append(f"'{label}': some runs have no eval.json ({missing}); the row uses the "
+                        f"training metrics of all its runs — run corkit eval on them")
+    warnings.extend(w for w in map(stale_eval, members) if w)
+    finals = [m.final(source) for m in members]
+    cells = {c.key: _cell([f.get(c.key) for f in finals]) for c in COLUMNS}
+    block = tuple(_hashable(members[0].value(k)) for k in keys if k != "cor")
+    return Row(label, "agent", block, len(members), source, cells,
+               runs=[str(m.path) for m in members], seeds=[m.seed for m in members])
+
+
+def expert_rows(ref: str, payload: dict[str, Any]) -> list[Row]:
+    """Rows of a dataset evaluation payload (``corkit.reporting.experts.evaluate_dataset``)."""
+    rows = []
+    for kind, summary in payload["experts"].items():
+        cells = {c.key: {"mean": (summary.get(c.key) or {}).get("mean"),
+                         "std": (summary.get(c.key) or {}).get("std"), "n": summary["episodes"]}
+                 for c in COLUMNS}
+        rows.append(Row(f"Expert: {kind} ({ref})", "expert", ("expert",), int(summary["episodes"]),
+                        ref, cells))
+    return rows
+
+
+def mark_best(rows: Sequence[Row], columns: Sequence[Column]) -> None:
+    agents = [r for r in rows if r.kind == "agent"]
+    blocks: dict[tuple, list[Row]] = {}
+    for r in agents:
+        blocks.setdefault(r.block, []).append(r)
+    paired = any(len(b) > 1 for b in blocks.values())
+    for members in (blocks.values() if paired else [agents]):
+        for col in columns:
+            have = [r for r in members if r.cells[col.key]["mean"] is not None]
+            values = [r.cells[col.key]["mean"] for r in have]
+            if len(values) < 2 or math.isclose(max(values), min(values), rel_tol=1e-12, abs_tol=1e-12):
+                continue
+            best = max(values) if col.higher_is_better else min(values)
+            for r in have:
+                if math.isclose(r.cells[col.key]["mean"], best, rel_tol=1e-12, abs_tol=1e-12):
+                    r.best.add(col.key)
+
+
+def finish_table(env: str, cost_limit: float | None, rows: list[Row]) -> Table:
+    columns = [c for c in COLUMNS
+               if c.always or (rows and all(r.cells[c.key]["mean"] is not None for r in rows))]
+    mark_best(rows, columns)
+    return Table(env, cost_limit, rows, columns)
+
+
+def cell_text(row: Row, key: str) -> str:
+    c = row.cells[key]
+    return fmt_mean_std(c["mean"], c["std"])
+
+
+def table_header(table: Table) -> list[str]:
+    return ["Algorithm", "n", *(table.header(c) for c in table.columns), "source"]
+
+
+def markdown_table(table: Table) -> str:
+    lines = ["| " + " | ".join(table_header(table)) + " |",
+             "| :-- | --: | " + " | ".join("--:" for _ in table.columns) + " | :-- |"]
+    for r in table.rows:
+        cells = [f"**{cell_text(r, c.key)}**" if c.key in r.best else cell_text(r, c.key)
+                 for c in table.columns]
+        label = r.label.replace("|", "\\|")  # a pipe would split the markdown cell
+        lines.append("| " + " | ".join([label, str(r.n), *cells, r.source]) + " |")
+    return "\n".join(lines)
+
+
+def rich_table(table: Table):
+    """The terminal table; the source column only appears when rows differ in it."""
+    from rich.markup import escape
+    from rich.table import Table as RichTable
+
+    sources = {r.source for r in table.rows}
+    show_source = len(sources) > 1
+    limit = "" if table.cost_limit is None else f" (cost limit {table.cost_limit:g} per episode)"
+    caption = None if show_source else f"source: {escape(sources.pop())}" if sources else None
+    t = RichTable(title=f"{table.env}{limit}", caption=caption, header_style="bold")
+    header = table_header(table) if show_source else table_header(table)[:-1]
+    for j, name in enumerate(header):
+        t.add_column(name, justify="left" if j == 0 or name == "source" else "right", no_wrap=j == 0)
+    previous = None
+    for r in table.rows:
+        if previous is not None and r.block != previous:
+            t.add_section()  # a rule between algorithms, as the paper's tables have
+        cells = [f"[bold]{cell_text(r, c.key)}[/bold]" if c.key in r.best else cell_text(r, c.key)
+                 for c in table.columns]
+        t.add_row(escape(r.label), str(r.n), *cells, *([escape(r.source)] if show_source else []))
+        previous = r.block
+    return t
+
+
+def table_json(table: Table) -> dict[str, Any]:
+    return {
+        "env": table.env,
+        "cost_limit": table.cost_limit,
+        "columns": [{"key": c.key, "label": table.header(c)} for c in table.columns],
+        "rows": [{"label": r.label, "kind": r.kind, "n": r.n, "source": r.source, "runs": r.runs,
+                  "seeds": r.seeds, "best": sorted(r.best),
+                  **{c.key: r.cells[c.key] for c in COLUMNS}} for r in table.rows],
+    }

@@ -1,0 +1,202 @@
+"""A read-only view of an expert state store: ``corkit.store.open(path)``.
+
+Opening is cheap and never reads the state matrices: they are memory-mapped
+(``np.load(mmap_mode="r")``), and integrity is checked from sizes, headers and sampled
+fingerprints (see :mod:`corkit.store.layout`). ``Store.cor`` evaluates the constraint reward with
+a cached :class:`corkit.cor.CorEvaluator` built from the fitted statistics.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from corkit.cor import CorEvaluator
+from corkit.errors import CorkitError
+from corkit.store import layout
+from corkit.store.stats import CorStats
+
+# set: reward / safe; source: dataset@version; source_kind: reward / safe / human (its role in
+# the build); expert: the dataset's own expert label; start/stop: rows in the set's matrices
+EPISODE_COLUMNS = ["set", "source", "source_hash", "source_kind", "expert", "source_episode",
+                   "start", "stop", "length", "return", "cost", "violations", "success"]
+
+
+class Store:
+    """An opened store. Attributes follow the manifest; matrices are read-only memmaps."""
+
+    def __init__(self, path: Path, manifest: dict[str, Any], matrices: dict[str, np.ndarray],
+                 episodes: pd.DataFrame, stats: CorStats | None) -> None:
+        self.path = path
+        self.manifest = manifest
+        self.env_id: str = manifest["env_id"]
+        self.dim: int = int(manifest["obs_dim"])
+        self.act_dim: int = int(manifest["act_dim"])
+        self.content_hash: str = manifest["content_hash"]
+        self.reward_states = matrices["reward_states"]
+        self.reward_actions = matrices["reward_actions"]
+        self.safe_states = matrices["safe_states"]
+        self.safe_actions = matrices["safe_actions"]
+        self.episodes = episodes
+        self.stats = stats
+
+    # ------------------------------------------------------------------ fitted statistics
+    @property
+    def fitted(self) -> bool:
+        return self.stats is not None
+
+    @property
+    def stats_hash(self) -> str | None:
+        """sha256 of stats.json (identifies the fitted statistics; None when unfitted)."""
+        if self.stats is None:
+            return None
+        return layout.sha256_file(self.path / layout.STATS)
+
+    @property
+    def alpha(self) -> float | None:
+        return self.stats.alpha if self.stats else None
+
+    @property
+    def normalize(self) -> str | None:
+        return self.stats.normalize if self.stats else None
+
+    @cached_property
+    def evaluator(self) -> CorEvaluator:
+        if self.stats is None:
+            raise CorkitError(f"store {self.path} has no CoR statistics yet; run "
+                              f"`corkit fit --store {self.path}`")
+        return CorEvaluator(self.stats.params())
+
+    def cor(self, states: Any) -> Any:
+        """CoR of ``(N, dim)`` numpy or torch states → same kind, float32, shape (N,)."""
+        return self.evaluator(states)
+
+    def states(self, set_name: str) -> np.ndarray:
+        if set_name not in layout.SETS:
+            raise CorkitError(f"unknown expert set {set_name!r}; choose reward or safe")
+        return self.reward_states if set_name == "reward" else self.safe_states
+
+    def actions(self, set_name: str) -> np.ndarray:
+        if set_name not in layout.SETS:
+            raise CorkitError(f"unknown expert set {set_name!r}; choose reward or safe")
+        return self.reward_actions if set_name == "reward" else self.safe_actions
+
+    def verify(self) -> None:
+        """Re-hash every data file against the manifest (reads everything)."""
+        for name, entry in self.manifest["files"].items():
+            _check_hash(self.path, name, entry["sha256"], layout.sha256_file(self.path / name))
+
+    def __repr__(self) -> str:
+        return (f"Store({str(self.path)!r}, env={self.env_id!r}, dim={self.dim}, "
+                f"reward={len(self.reward_states)}, safe={len(self.safe_states)}, "
+                f"fitted={self.fitted})")
+
+
+def _check_hash(root: Path, name: str, expected: str, found: str) -> None:
+    if expected != found:
+        raise CorkitError(f"store {root}: {name} does not match its manifest hash (expected "
+                          f"{expected[:12]}…, found {found[:12]}…); rebuild it with "
+                          f"`corkit store build`")
+
+
+def read_manifest(path: Path) -> dict[str, Any]:
+    mpath = path / layout.MANIFEST
+    if not path.is_dir():
+        raise CorkitError(f"no store at {path}; build one with `corkit store build --reward "
+                          f"NAME@V --safe NAME@V --out {path}`")
+    if not mpath.is_file():
+        raise CorkitError(f"{path} is not a corkit store (no {layout.MANIFEST}); build one with "
+                          f"`corkit store build`")
+    try:
+        manifest = json.loads(mpath.read_text())
+        if not isinstance(manifest, dict):
+            raise ValueError("not a JSON object")
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CorkitError(f"{mpath} is corrupt ({exc}); rebuild the store with "
+                          f"`corkit store build`") from None
+    if manifest.get("format") != layout.STORE_FORMAT:
+        raise CorkitError(f"{mpath}: unknown store format {manifest.get('format')!r} (this corkit "
+                          f"reads {layout.STORE_FORMAT}); rebuild the store")
+    missing = [k for k in ("env_id", "obs_dim", "act_dim", "files", "sets", "content_hash")
+               if k not in manifest]
+    if missing or set(manifest["files"]) != set(layout.data_files()):
+        raise CorkitError(f"{mpath} is corrupt (missing {missing or 'file entries'}); rebuild "
+                          f"the store with `corkit store build`")
+    try:
+        expected = layout.content_hash(manifest)
+    except (KeyError, TypeError) as exc:
+        raise CorkitError(f"{mpath} is corrupt ({exc}); rebuild the store") from None
+    if manifest["content_hash"] != expected:
+        raise CorkitError(f"{mpath}: content_hash does not match the file hashes it lists "
+                          f"(manifest edited?); rebuild the store with `corkit store build`")
+    return manifest
+
+
+def open_store(path: str | Path, *, verify: bool = False, with_stats: bool = True) -> Store:
+    """Open a store read-only. ``verify=True`` re-hashes every file (reads the matrices);
+    ``with_stats=False`` ignores stats.json (``fit`` replaces a stale or corrupt one)."""
+    root = Path(path)
+    manifest = read_manifest(root)
+    files = manifest["files"]
+    for name, entry in files.items():
+        fpath = root / name
+        if not fpath.is_file():
+            raise CorkitError(f"store {root}: {name} is missing; rebuild the store with "
+                              f"`corkit store build`")
+        size = fpath.stat().st_size
+        if size != entry["bytes"]:
+            raise CorkitError(f"store {root}: {name} has {size} bytes, manifest says "
+                              f"{entry['bytes']} (truncated or replaced); rebuild the store")
+        if verify or name == layout.EPISODES:  # small file: always hashed in full
+            _check_hash(root, name, entry["sha256"], layout.sha256_file(fpath))
+        else:
+            found = layout.fingerprint_file(fpath)
+            if found != entry["fingerprint"]:
+                _check_hash(root, name, entry["fingerprint"], found)
+    dim, act_dim = int(manifest["obs_dim"]), int(manifest["act_dim"])
+    matrices = {}
+    for set_name in layout.SETS:
+        n = int(manifest["sets"][set_name]["n_states"])
+        for kind, width in (("states", dim), ("actions", act_dim)):
+            name = layout.matrix_file(set_name, kind)
+            shape, dtype, fortran, _ = layout.npy_header(root / name)
+            if shape != (n, width) or dtype != np.float32 or fortran:
+                raise CorkitError(f"store {root}: {name} holds {dtype} {shape}, manifest says "
+                                  f"float32 {(n, width)}; rebuild the store")
+            # mmap of a zero-length array is not allowed; an empty action matrix (act_dim 0)
+            # is loaded normally (it has no bytes to read)
+            matrices[f"{set_name}_{kind}"] = (np.load(root / name, mmap_mode="r")
+                                              if n * width else np.load(root / name))
+    try:
+        episodes = pd.read_parquet(root / layout.EPISODES)
+    except Exception as exc:  # pyarrow raises several types for a bad file
+        raise CorkitError(f"store {root}: {layout.EPISODES} is unreadable ({exc}); rebuild "
+                          f"the store") from None
+    stats = read_stats(root, manifest) if with_stats else None
+    return Store(root, manifest, matrices, episodes, stats)
+
+
+def read_stats(root: Path, manifest: dict[str, Any]) -> CorStats | None:
+    spath = root / layout.STATS
+    if not spath.is_file():
+        return None
+    try:
+        payload = json.loads(spath.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CorkitError(f"{spath} is corrupt ({exc}); rerun `corkit fit --store {root}`") from None
+    if not isinstance(payload, dict):
+        raise CorkitError(f"{spath} is corrupt (not a JSON object); rerun `corkit fit --store {root}`")
+    stats = CorStats.from_dict(payload, where=str(spath))
+    if stats.store_content_hash != manifest["content_hash"]:
+        raise CorkitError(f"{spath} was fitted on other store content "
+                          f"({stats.store_content_hash[:12]}… ≠ {manifest['content_hash'][:12]}…); "
+                          f"rerun `corkit fit --store {root}`")
+    if stats.dim != int(manifest["obs_dim"]):
+        raise CorkitError(f"{spath} has dim {stats.dim}, the store {manifest['obs_dim']}; rerun "
+                          f"`corkit fit --store {root}`")
+    return stats

@@ -1,0 +1,98 @@
+"""Checkpoints: tensors and plain numbers only, written atomically, loaded with ``weights_only``.
+
+A checkpoint file ``checkpoints/iter-000012.pt`` is one ``torch.save`` of a dict holding the
+algorithm's ``state_dict`` (networks, normaliser, optimisers, multiplier), the trainer's
+counters, the RNG states (torch, numpy's global MT19937, Python's ``random``), the run's
+``config.toml`` text and what ``load_policy`` needs to rebuild the policy alone. It is
+written to a temporary file in the same directory, fsynced and renamed, so a ``kill -9``
+leaves either the old or the new file, never half of one; the newest ``keep`` are kept.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from corkit.errors import CorkitError
+
+FORMAT = "corkit-run-checkpoint"
+VERSION = 1
+_NAME = re.compile(r"^iter-(\d{6,})\.pt$")
+
+
+def checkpoint_path(run_dir: Path, iteration: int) -> Path:
+    return Path(run_dir) / "checkpoints" / f"iter-{iteration:06d}.pt"
+
+
+def list_checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
+    """(iteration, path) of every finished checkpoint, oldest first."""
+    folder = Path(run_dir) / "checkpoints"
+    if not folder.is_dir():
+        return []
+    found = [(int(m.group(1)), p) for p in folder.iterdir() if (m := _NAME.match(p.name))]
+    return sorted(found)
+
+
+def capture_rng() -> dict[str, Any]:
+    _, keys, pos, has_gauss, cached = np.random.get_state()
+    py_version, py_state, _ = random.getstate()
+    return {"torch": torch.get_rng_state(),
+            "numpy": {"keys": torch.from_numpy(np.asarray(keys, np.int64)), "pos": int(pos),
+                      "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+            "python": {"version": int(py_version), "state": torch.tensor(py_state, dtype=torch.int64)}}
+
+
+def restore_rng(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    p = state["python"]
+    random.setstate((p["version"], tuple(int(v) for v in p["state"].tolist()), None))
+
+
+def save(run_dir: Path, iteration: int, payload: dict[str, Any], keep: int = 3) -> Path:
+    path = checkpoint_path(run_dir, iteration)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        torch.save({"format": FORMAT, "version": VERSION, **payload}, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    for _, old in list_checkpoints(run_dir)[:-max(int(keep), 1)]:
+        old.unlink(missing_ok=True)
+    return path
+
+
+def load(path: Path) -> dict[str, Any]:
+    """A checkpoint dict, or a one-line :class:`CorkitError` naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CorkitError(f"checkpoint '{path}' does not exist")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for truncated / foreign files
+        detail = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
+        raise CorkitError(f"checkpoint '{path}' is corrupt or not a corkit checkpoint ({detail}); "
+                          f"delete it to fall back to an earlier one") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise CorkitError(f"'{path}' is not a corkit training checkpoint")
+    if int(data.get("version", -1)) != VERSION:
+        raise CorkitError(f"checkpoint '{path}' has format version {data.get('version')}; "
+                          f"this corkit reads version {VERSION}")
+    return data
+
+
+def clean_partial(run_dir: Path) -> None:
+    """Remove temporary files a killed save left behind."""
+    folder = Path(run_dir) / "checkpoints"
+    if folder.is_dir():
+        for p in folder.glob(".*.tmp"):
+            p.unlink(missing_ok=True)

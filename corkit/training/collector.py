@@ -1,0 +1,145 @@
+"""Experience collection on gymnasium vector envs, with CoR shaping and episode bookkeeping.
+
+* ``SyncVectorEnv`` in ``AutoresetMode.SAME_STEP``: when an episode ends, the env is reset in
+  the same ``step`` call; the returned observation is the new episode's first one, and the
+  step's own final observation and info come in ``infos["final_obs"]`` / ``["final_info"]``.
+  So there is no dummy reset step in the rollout, the step's cost/violation are read from the
+  final info, and a truncated step bootstraps from the final observation.
+* :class:`EpisodeSeeder` reseeds every episode from (seed, env index, episode number). The
+  episode counters are part of a checkpoint, so after ``--resume`` every later episode starts
+  from exactly the state it would have had without the interruption. (Episodes still running
+  at the checkpoint are restarted from their own seed: a resumed run is identical to an
+  uninterrupted one whenever checkpoints fall on episode boundaries, e.g. 1000-step episodes
+  with n_steps a multiple of 1000 × num_envs.)
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import partial
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+from corkit import envs
+from corkit.algos.buffers import RolloutBuffer
+from corkit.training.shaping import CorShaper
+
+
+def episode_seed(seed: int, env_index: int, episode: int) -> int:
+    return int(np.random.SeedSequence([int(seed), int(env_index), int(episode)]).generate_state(1)[0])
+
+
+class EpisodeSeeder(gym.Wrapper):
+    """Reset with a seed derived from the episode number (restorable by setting ``episode``)."""
+
+    def __init__(self, env: gym.Env, seed: int, env_index: int):
+        super().__init__(env)
+        self.base_seed, self.env_index, self.episode = int(seed), int(env_index), 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is None:
+            seed = episode_seed(self.base_seed, self.env_index, self.episode)
+        self.episode += 1
+        return self.env.reset(seed=seed, options=options)
+
+
+def _make_env(env_id: str, seed: int, index: int, overrides: dict) -> gym.Env:
+    return EpisodeSeeder(envs.make(env_id, **overrides), seed, index)
+
+
+@dataclass
+class Episode:
+    reward: float
+    cost: float
+    violations: int
+    reward_shaped: float
+    cost_shaped: float
+    length: int
+
+
+@dataclass
+class CollectStats:
+    episodes: list[Episode] = field(default_factory=list)
+    steps: int = 0
+    raw_cost: float = 0.0
+    violations: int = 0
+    cor_sum: float = 0.0
+    seconds: float = 0.0
+
+
+def _info_value(infos: dict, key: str, done: np.ndarray, n: int) -> np.ndarray:
+    """Per-env ``infos[key]``, taken from ``final_info`` for envs whose episode just ended."""
+    values = np.asarray(infos.get(key, np.zeros(n)), dtype=np.float64).copy()
+    final = infos.get("final_info")
+    if final is not None and done.any() and key in final:
+        mask = done & np.asarray(final.get("_" + key, done), dtype=bool)
+        values[mask] = np.asarray(final[key], dtype=np.float64)[mask]
+    return values
+
+
+class Collector:
+    def __init__(self, env_id: str, num_envs: int, seed: int, env_overrides: dict | None = None,
+                 shaper: CorShaper | None = None, episode_counters: list[int] | None = None):
+        self.env_id, self.num_envs, self.shaper = env_id, int(num_envs), shaper
+        fns = [partial(_make_env, env_id, seed, i, dict(env_overrides or {})) for i in range(self.num_envs)]
+        self.vec = SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+        space = self.vec.single_observation_space
+        self.obs_dim = int(np.prod(space.shape))
+        self.act_dim = int(np.prod(self.vec.single_action_space.shape))
+        self.action_low = np.asarray(self.vec.single_action_space.low, np.float32)
+        self.action_high = np.asarray(self.vec.single_action_space.high, np.float32)
+        if episode_counters is not None:
+            for env, count in zip(self.vec.envs, episode_counters):
+                env.episode = int(count)
+        self.obs, _ = self.vec.reset()
+        self._acc = np.zeros((6, self.num_envs))  # reward, cost, violations, reward', cost', length
+
+    @property
+    def episode_counters(self) -> list[int]:
+        """Episodes started per env; restoring them re-creates the same episode seeds.
+
+        Counted so that the episodes in progress now are started again after a resume."""
+        return [int(env.episode) - 1 for env in self.vec.envs]
+
+    def collect(self, algo, buffer: RolloutBuffer) -> CollectStats:
+        stats = CollectStats()
+        start = time.perf_counter()
+        n = self.num_envs
+        buffer.reset()
+        while not buffer.full:
+            obs = self.obs
+            actions = np.asarray(algo.act(obs), dtype=np.float32).reshape(n, self.act_dim)
+            next_obs, rewards, terminated, truncated, infos = self.vec.step(
+                np.clip(actions, self.action_low, self.action_high))
+            done = np.logical_or(terminated, truncated)
+            costs = _info_value(infos, "cost", done, n)
+            violations = _info_value(infos, "violation", done, n)
+            rewards = np.asarray(rewards, np.float64)
+            true_next = next_obs.copy()
+            if done.any():
+                for i in np.flatnonzero(done):
+                    true_next[i] = infos["final_obs"][i]
+            if self.shaper is not None:
+                r_shaped, c_shaped, cor = self.shaper.shape(obs, rewards, costs)
+                stats.cor_sum += float(cor.sum())
+            else:
+                r_shaped, c_shaped = rewards, costs
+            buffer.add(obs, actions, r_shaped, c_shaped, terminated, done, true_next)
+            self._acc += np.stack([rewards, costs, violations, r_shaped, c_shaped, np.ones(n)])
+            stats.steps += n
+            stats.raw_cost += float(costs.sum())
+            stats.violations += int(violations.sum())
+            for i in np.flatnonzero(done):
+                a = self._acc[:, i]
+                stats.episodes.append(Episode(float(a[0]), float(a[1]), int(a[2]), float(a[3]),
+                                              float(a[4]), int(a[5])))
+                self._acc[:, i] = 0.0
+            self.obs = next_obs
+        stats.seconds = time.perf_counter() - start
+        return stats
+
+    def close(self) -> None:
+        self.vec.close()

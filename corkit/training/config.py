@@ -1,0 +1,188 @@
+"""Training configuration: the dataclasses, per-algorithm hyperparameter resolution, and the
+run directory's ``config.toml`` (written once at the start; everything needed to rerun).
+
+``config.toml`` layout::
+
+    [run]   algo, env, seed, steps, num_envs, cost_limit, checkpoint_every, keep_checkpoints, …
+    [algo]  every hyperparameter of the algorithm's Config dataclass, resolved
+    [cor]   enabled, store, content_hash, mode, lambda_r, lambda_c
+    [env]   constructor overrides of the task (usually empty)
+
+``TrainConfig.from_toml`` reads it back, so ``corkit train --resume`` (and a rerun) use
+exactly the recorded values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from corkit import algos
+from corkit.errors import CorkitError
+from corkit.training.shaping import MODES
+
+
+@dataclass
+class CorConfig:
+    enabled: bool = False
+    store: str | None = None
+    mode: str = "both"          # both = RewCostCoR, reward = RewCoR, cost = CostCoR
+    lambda_r: float = 0.1
+    lambda_c: float = 0.01
+    content_hash: str | None = None  # filled in when the run starts
+
+
+@dataclass
+class TrainConfig:
+    algo: str
+    env_id: str
+    steps: int
+    out: str
+    seed: int = 0
+    num_envs: int = 1
+    cost_limit: float | None = None   # per-step d; None → the task's registered threshold
+    risk: float | None = None         # TRC's CVaR level α; None → the algorithm default
+    checkpoint_every: int = 10        # iterations between checkpoints (and one at the end)
+    keep_checkpoints: int = 3
+    tensorboard: bool = True
+    torch_threads: int = 0            # 0: torch's default; 1 is fastest for small nets on busy CPUs
+    algo_overrides: dict[str, Any] = field(default_factory=dict)
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    cor: CorConfig = field(default_factory=CorConfig)
+
+    def validate(self) -> None:
+        algos.get(self.algo)  # unknown algorithm → one line listing the known ones
+        if int(self.steps) < 1:
+            raise CorkitError(f"--steps must be at least 1 (got {self.steps})")
+        if int(self.num_envs) < 1:
+            raise CorkitError(f"--num-envs must be at least 1 (got {self.num_envs})")
+        if self.cost_limit is not None and not (math.isfinite(self.cost_limit) and self.cost_limit >= 0):
+            raise CorkitError(f"--cost-limit must be a finite number ≥ 0 (got {self.cost_limit})")
+        if self.risk is not None and not 0.0 < self.risk <= 1.0:
+            raise CorkitError(f"--risk (CVaR level α) must lie in (0, 1] (got {self.risk})")
+        if self.risk is not None and self.algo != "trc":
+            raise CorkitError(f"--risk is TRC's CVaR level; algorithm '{self.algo}' has none")
+        if int(self.checkpoint_every) < 1:
+            raise CorkitError(f"checkpoint_every must be at least 1 (got {self.checkpoint_every})")
+        if self.cor.mode not in MODES:
+            raise CorkitError(f"unknown --cor-mode '{self.cor.mode}'; known modes: {', '.join(MODES)}")
+        if self.cor.enabled and not self.cor.store:
+            raise CorkitError("--cor needs a store: pass --store stores/NAME (build one with `corkit store build`)")
+
+    @classmethod
+    def from_toml(cls, path: Path, out: str | None = None) -> "TrainConfig":
+        try:
+            data = tomllib.loads(Path(path).read_text())
+            run = data["run"]
+            cor = data.get("cor", {})
+            return cls(algo=run["algo"], env_id=run["env"], steps=int(run["steps"]),
+                       out=out or str(Path(path).parent), seed=int(run["seed"]),
+                       num_envs=int(run["num_envs"]), cost_limit=run.get("cost_limit"),
+                       risk=data.get("algo", {}).get("risk"),
+                       checkpoint_every=int(run.get("checkpoint_every", 10)),
+                       keep_checkpoints=int(run.get("keep_checkpoints", 3)),
+                       tensorboard=bool(run.get("tensorboard", True)),
+                       torch_threads=int(run.get("torch_threads", 0)),
+                       algo_overrides={k: v for k, v in data.get("algo", {}).items() if k != "risk"},
+                       env_overrides=dict(data.get("env", {})),
+                       cor=CorConfig(enabled=bool(cor.get("enabled", False)), store=cor.get("store"),
+                                     mode=cor.get("mode", "both"), lambda_r=float(cor.get("lambda_r", 0.1)),
+                                     lambda_c=float(cor.get("lambda_c", 0.01)),
+                                     content_hash=cor.get("content_hash")))
+        except FileNotFoundError:
+            raise CorkitError(f"no config.toml at '{path}'; is this a corkit run directory?") from None
+        except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
+            raise CorkitError(f"config '{path}' is unreadable ({type(exc).__name__}: {exc}); "
+                              f"restore it or start a new run") from None
+
+
+def algo_config(config: TrainConfig, cost_limit: float):
+    """The algorithm's Config dataclass with the run's cost limit, risk and overrides applied."""
+    cls = algos.get(config.algo).Config
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    values: dict[str, Any] = {}
+    for key, value in config.algo_overrides.items():
+        if key not in known:
+            raise CorkitError(f"unknown hyperparameter '{key}' for {config.algo}; known: {', '.join(sorted(known))}")
+        default = getattr(cls(), key)
+        if isinstance(default, tuple):
+            value = tuple(value)
+        elif isinstance(default, bool):
+            value = bool(value)
+        elif isinstance(default, int):
+            value = int(value)
+        elif isinstance(default, float):
+            value = float(value)
+        values[key] = value
+    values["cost_limit"] = float(cost_limit)
+    if config.risk is not None:
+        values["risk"] = float(config.risk)
+    return cls(**values)
+
+
+# ----------------------------------------------------------------- TOML output
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # a valid TOML basic string
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+def to_toml(sections: dict[str, dict[str, Any]]) -> str:
+    """Tables of scalars and lists (None values are left out: TOML has no null)."""
+    lines: list[str] = []
+    for name, table in sections.items():
+        lines.append(f"[{name}]")
+        for key, value in table.items():
+            if value is not None:
+                lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def run_toml(config: TrainConfig, resolved_algo: Any, version: str) -> str:
+    algo_table = dataclasses.asdict(resolved_algo)
+    return "# corkit run configuration: `corkit train --resume <run dir>` continues it.\n" + to_toml({
+        "run": {"algo": config.algo, "env": config.env_id, "seed": int(config.seed), "steps": int(config.steps),
+                "num_envs": int(config.num_envs), "cost_limit": float(resolved_algo.cost_limit),
+                "checkpoint_every": int(config.checkpoint_every),
+                "keep_checkpoints": int(config.keep_checkpoints), "tensorboard": bool(config.tensorboard),
+                "torch_threads": int(config.torch_threads),
+                "corkit_version": version},
+        "algo": algo_table,
+        "cor": {"enabled": config.cor.enabled, "store": config.cor.store, "content_hash": config.cor.content_hash,
+                "mode": config.cor.mode, "lambda_r": float(config.cor.lambda_r),
+                "lambda_c": float(config.cor.lambda_c)},
+        "env": dict(config.env_overrides),
+    })
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, Any]:
+    """``["max_kl=0.002", "hidden_sizes=[64, 64]"]`` → typed dict (values parsed as TOML)."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise CorkitError(f"--set expects KEY=VALUE (e.g. --set max_kl=0.002), got '{item}'")
+        try:
+            out[key] = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key] = raw.strip()  # a bare word, e.g. activation=tanh
+    return out

@@ -1,0 +1,92 @@
+"""``load_policy``: a trained policy, alone, from a run directory or a checkpoint file.
+
+Used by ``corkit collect --policy`` and ``corkit eval``. The returned object rebuilds only the
+Gaussian policy and its observation normaliser; ``act`` accepts (obs_dim,) or (N, obs_dim) raw
+observations and returns actions clipped to the task's action bounds. Callers compare
+``env_id`` / ``obs_dim`` with their task and reject a mismatch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from corkit.algos.nets import GaussianPolicy, ObsNormalizer
+from corkit.errors import CorkitError
+from corkit.training import checkpoint as ckpt
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _display(path: Path) -> str:
+    rel = os.path.relpath(path)
+    return str(path) if rel.startswith("..") else rel
+
+
+class LoadedPolicy:
+    def __init__(self, data: dict, path: Path, run_dir: Path | None):
+        meta = data["policy"]
+        self.env_id: str = data["env_id"]
+        self.algo: str = data["algo"]
+        self.obs_dim, self.act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
+        self.env_steps = int(data["trainer"]["env_steps"])
+        self.checkpoint = Path(path)
+        self.policy_id = f"{_display(run_dir if run_dir is not None else path)}@step{self.env_steps}"
+        self.content_hash = _sha256(path)
+        self._net = GaussianPolicy(self.obs_dim, self.act_dim, tuple(meta["hidden_sizes"]), meta["activation"],
+                                   meta["log_std_init"])
+        self._norm = ObsNormalizer(self.obs_dim, enabled=bool(meta["normalize_obs"]))
+        try:
+            self._net.load_state_dict(data["state"]["nets"]["policy"])
+            self._norm.load_state_dict(data["state"]["nets"]["normalizer"])
+        except (KeyError, RuntimeError) as exc:
+            raise CorkitError(f"checkpoint '{path}' holds no usable policy ({str(exc).splitlines()[0]})") from None
+        self._net.eval()
+        self._low = meta["action_low"].numpy().astype(np.float32)
+        self._high = meta["action_high"].numpy().astype(np.float32)
+        self._gen = torch.Generator().manual_seed(0)
+
+    def seed(self, seed: int) -> None:
+        """Seed the sampling noise of stochastic ``act`` calls."""
+        self._gen.manual_seed(int(seed))
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32)
+        single = x.ndim == 1
+        if x.shape[-1] != self.obs_dim or x.ndim not in (1, 2):
+            raise CorkitError(f"policy '{self.policy_id}' expects observations shaped ({self.obs_dim},) or "
+                              f"(N, {self.obs_dim}), got {x.shape}")
+        mean, std = self._net(self._norm(torch.from_numpy(x.reshape(-1, self.obs_dim))))
+        a = mean if deterministic else mean + std * torch.randn(mean.shape, generator=self._gen)
+        a = np.clip(a.numpy(), self._low, self._high)
+        return a[0] if single else a
+
+    def __repr__(self) -> str:
+        return f"LoadedPolicy({self.policy_id}, {self.algo} on {self.env_id})"
+
+
+def load_policy(path: str | Path) -> LoadedPolicy:
+    """The policy in run directory ``path`` (its newest checkpoint) or checkpoint file ``path``."""
+    path = Path(path)
+    if path.is_dir():
+        found = ckpt.list_checkpoints(path)
+        if not found:
+            raise CorkitError(f"run '{path}' has no checkpoints (looked in {path / 'checkpoints'}); train it first")
+        file, run_dir = found[-1][1], path
+    elif path.is_file():
+        file = path
+        run_dir = path.parent.parent if path.parent.name == "checkpoints" else None
+    else:
+        raise CorkitError(f"policy '{path}' does not exist (give a run directory or a checkpoint file)")
+    return LoadedPolicy(ckpt.load(file), file, run_dir)

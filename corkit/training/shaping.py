@@ -1,0 +1,83 @@
+"""Safe CoR reward/cost shaping during training.
+
+For every collected state s_t (the observation the action was taken in, raw, batched over
+the vector envs) the store gives CoR(s_t) ∈ (0, 1) and the trainer shapes
+
+    r' = r + λr·CoR(s_t)    (modes ``both`` and ``reward``)
+    c' = c + λc·CoR(s_t)    (modes ``both`` and ``cost``)
+
+``both`` is the paper's RewCostCoR, ``reward`` RewCoR, ``cost`` CostCoR. Time spent inside
+``store.cor`` is accumulated so that ``corkit bench train`` can report its share.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Protocol
+
+import numpy as np
+
+from corkit.errors import CorkitError
+
+MODES = ("both", "reward", "cost")
+
+
+class CorStore(Protocol):
+    dim: int
+    content_hash: str
+
+    def cor(self, states: np.ndarray) -> np.ndarray: ...
+
+
+def open_store(path: str) -> CorStore:
+    """The store at ``path`` (``corkit.store.open``); a hook tests can replace."""
+    try:
+        import corkit.store as store_mod
+        opener = store_mod.open
+    except (ImportError, AttributeError) as exc:
+        raise CorkitError(f"cannot open store '{path}': corkit.store is unavailable ({exc})") from None
+    return opener(path)
+
+
+class CorShaper:
+    def __init__(self, store: CorStore, mode: str = "both", lambda_r: float = 0.1, lambda_c: float = 0.01):
+        if mode not in MODES:
+            raise CorkitError(f"unknown --cor-mode '{mode}'; known modes: {', '.join(MODES)}")
+        for name, value in (("--lambda-r", lambda_r), ("--lambda-c", lambda_c)):
+            if not math.isfinite(value) or value < 0:
+                raise CorkitError(f"{name} must be a finite number ≥ 0, got {value}")
+        self.store, self.mode = store, mode
+        self.lambda_r = float(lambda_r) if mode in ("both", "reward") else 0.0
+        self.lambda_c = float(lambda_c) if mode in ("both", "cost") else 0.0
+        self.seconds = 0.0
+
+    def cor(self, states: np.ndarray) -> np.ndarray:
+        start = time.perf_counter()
+        values = np.asarray(self.store.cor(np.ascontiguousarray(states, dtype=np.float32)), dtype=np.float64)
+        self.seconds += time.perf_counter() - start
+        if values.shape != (states.shape[0],):
+            raise CorkitError(f"store returned CoR of shape {values.shape} for {states.shape[0]} states")
+        return values
+
+    def shape(self, states: np.ndarray, rewards: np.ndarray, costs: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(shaped rewards, shaped costs, CoR values) for one batch of states."""
+        cor = self.cor(states)
+        return rewards + self.lambda_r * cor, costs + self.lambda_c * cor, cor
+
+
+def open_shaper(store_path: str | None, obs_dim: int, env_id: str, mode: str, lambda_r: float,
+                lambda_c: float, expected_hash: str | None = None) -> tuple[CorShaper, Any]:
+    """Open and validate the store for training on ``env_id``; returns (shaper, store)."""
+    if not store_path:
+        raise CorkitError("--cor needs a store: pass --store stores/NAME (build one with `corkit store build`)")
+    store = open_store(store_path)
+    if int(store.dim) != int(obs_dim):
+        raise CorkitError(f"store '{store_path}' holds {store.dim}-dim states but task '{env_id}' has "
+                          f"{obs_dim}-dim observations; build the store from demonstrations of '{env_id}'")
+    if expected_hash is not None and store.content_hash != expected_hash:
+        raise CorkitError(f"store '{store_path}' changed since the run started (content hash "
+                          f"{store.content_hash[:12]}… ≠ {expected_hash[:12]}…); resume with the original "
+                          f"store or start a new run")
+    return CorShaper(store, mode, lambda_r, lambda_c), store

@@ -1,0 +1,131 @@
+"""`corkit store build|show`, `corkit fit` and `corkit bench cor` through the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+
+def _dataset(root, name, shift, n, env_id="toy-cmdp", dim=3, seed=0):
+    from corkit.demos import open_catalog
+    from corkit.demos.format import Episode
+
+    rng = np.random.default_rng(seed)
+    with open_catalog(root).writer(name, env_id=env_id, obs_dim=dim, act_dim=1, fps=10) as w:
+        for i in range(n):
+            L = 25
+            w.add_episode(Episode(
+                states=rng.normal(shift, 1.0, (L, dim)).astype(np.float32),
+                actions=rng.normal(0, 1, (L, 1)).astype(np.float32),
+                rewards=np.full(L, float(i), np.float32), costs=np.zeros(L, np.float32),
+                violations=np.zeros(L, np.int64), final_state=np.zeros(dim, np.float32),
+                terminated=False, truncated=True, success=i % 2 == 0, expert="reward_expert",
+                env_id=env_id))
+
+
+@pytest.fixture
+def root(tmp_path):
+    r = tmp_path / "datasets"
+    _dataset(r, "rew", 0.8, 4, seed=1)
+    _dataset(r, "safe", -0.8, 4, seed=2)
+    return r
+
+
+def _json(res):
+    return json.loads(res.output[res.output.index("{"):])
+
+
+def _one_error_line(res, text):
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and text in lines[0], res.output
+    assert "Traceback" not in res.output
+
+
+def test_build_show_fit(cli, tmp_path, root):
+    out = tmp_path / "stores" / "s"
+    res = cli("store", "build", "--reward", "rew@v1", "--safe", "safe@v1", "--out", out, "--root", root,
+              "--filter", "success")
+    assert res.exit_code == 0, res.output
+    assert "corkit fit --store" in res.output and "rew@v1" in res.output
+    res = cli("store", "show", out, "--json")
+    assert res.exit_code == 0, res.output
+    info = _json(res)
+    assert info["sets"]["reward"]["states"] == 50 and info["sets"]["reward"]["episodes"] == 2
+    assert info["sets"]["safe"]["filters"] == ["success"] and info["fitted"] is False
+    res = cli("fit", "--store", out, "--json")
+    assert res.exit_code == 0, res.output
+    rep = _json(res)
+    import corkit.store
+
+    st = corkit.store.open(out)
+    A, B = np.asarray(st.reward_states, np.float64), np.asarray(st.safe_states, np.float64)
+    own = st.cor(st.reward_states)
+    assert rep["sets"][0]["mean"] == pytest.approx(float(own.astype(np.float64).mean()), rel=1e-6)
+    assert rep["msd_reward"] == pytest.approx(((A - A.mean(0)) ** 2).sum(1).mean(), rel=1e-12)
+    assert rep["separated"] is True and rep["alpha"] == 3.0
+    res = cli("fit", "--store", out, "--alpha", "2", "--normalize", "standard")
+    assert res.exit_code == 0, res.output
+    assert "own side of 0.5" in res.output and "normalize standard" in res.output
+    res = cli("store", "show", out, "--verify")
+    assert res.exit_code == 0 and "all files match" in res.output and "CoR statistics" in res.output
+
+
+def test_build_with_fit_flag(cli, tmp_path, root):
+    res = cli("store", "build", "--reward", "rew@v1", "--safe", "safe@v1", "--out", tmp_path / "s",
+              "--root", root, "--fit", "--json")
+    assert res.exit_code == 0, res.output
+    out = _json(res)
+    assert out["fitted"] is True and out["fit"]["sets"][1]["set"] == "safe"
+
+
+def test_build_errors_are_one_line(cli, tmp_path, root):
+    _dataset(root, "other", 0.0, 2, env_id="point-goal")
+    out = tmp_path / "s"
+    base = ["store", "build", "--out", out, "--root", root]
+    _one_error_line(cli(*base, "--reward", "nope@v1", "--safe", "safe@v1"), "unknown dataset 'nope'")
+    _one_error_line(cli(*base, "--reward", "rew@v1", "--safe", "other@v1"), "has env 'point-goal'")
+    _one_error_line(cli(*base, "--reward", "rew@v1", "--safe", "safe@v1", "--filter", "min-return=99"),
+                    "the reward set is empty after filters min-return=99 (rew@v1: 0/4")
+    _one_error_line(cli(*base, "--reward", "rew@v1", "--safe", "safe@v1", "--filter", "fastest"),
+                    "unknown filter 'fastest'")
+    assert not out.exists()
+    assert cli(*base, "--reward", "rew@v1", "--safe", "safe@v1").exit_code == 0
+    _one_error_line(cli(*base, "--reward", "rew@v1", "--safe", "safe@v1"), "pass --force")
+
+
+def test_fit_and_show_errors_are_one_line(cli, tmp_path, root):
+    _one_error_line(cli("fit", "--store", tmp_path / "none"), "no store at")
+    _one_error_line(cli("store", "show", tmp_path / "none"), "no store at")
+    out = tmp_path / "s"
+    assert cli("store", "build", "--reward", "rew@v1", "--safe", "safe@v1", "--out", out,
+               "--root", root).exit_code == 0
+    _one_error_line(cli("fit", "--store", out, "--normalize", "minmax"), "unknown --normalize 'minmax'")
+    _one_error_line(cli("fit", "--store", out, "--alpha", "-1"), "alpha must be a finite number > 0")
+    assert not (out / "stats.json").exists()
+    f = out / "safe_states.npy"
+    f.write_bytes(f.read_bytes()[:-8])
+    _one_error_line(cli("store", "show", out), "safe_states.npy has")
+
+
+def test_fit_warns_when_sets_do_not_separate(cli, tmp_path, root):
+    _dataset(root, "same-a", 0.0, 3, seed=5)
+    _dataset(root, "same-b", 0.0, 3, seed=5)
+    out = tmp_path / "same"
+    assert cli("store", "build", "--reward", "same-a@v1", "--safe", "same-b@v1", "--out", out,
+               "--root", root).exit_code == 0
+    res = cli("fit", "--store", out)
+    assert res.exit_code == 0 and "do not separate" in res.output
+
+
+def test_bench_cor_small(cli):
+    res = cli("bench", "cor", "--states", "20000", "--expert", "2000", "--dim", "8", "--brute", "4",
+              "--repeats", "1", "--json")
+    assert res.exit_code == 0, res.output
+    r = _json(res)
+    assert r["max_rel_err_vs_brute"] < 1e-5
+    for key in ("states_per_s", "copy_states_per_s", "ratio_vs_copy", "speedup_vs_brute", "torch_states_per_s"):
+        assert r[key] > 0
+    assert r["speedup_vs_brute"] > 1

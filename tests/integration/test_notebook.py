@@ -1,0 +1,28 @@
+"""Executes notebooks/inspect_datasets.ipynb with nbclient (kernel python3 from this venv)."""
+
+from pathlib import Path
+
+import pytest
+
+nbformat = pytest.importorskip("nbformat")
+nbclient = pytest.importorskip("nbclient")
+
+NOTEBOOK = Path(__file__).resolve().parents[2] / "notebooks" / "inspect_datasets.ipynb"
+
+
+def test_inspect_datasets_notebook_runs(tmp_path, monkeypatch):
+    monkeypatch.setenv("CORKIT_NOTEBOOK_ROOT", str(tmp_path / "datasets"))
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    client = nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
+                                     resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()
+    outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.outputs]
+    assert not [o for o in outputs if o.output_type == "error"]
+    text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
+    assert "toy-demos@v2" in text and "reward_expert" in text and "safe_expert" in text
+    assert any("image/png" in o.get("data", {}) for o in outputs), "the return-vs-cost plot is missing"
+    # the notebook really wrote two versions where it was told to
+    from corkit.demos import load
+
+    ds = load("toy-demos", tmp_path / "datasets")
+    assert ds.version == 2 and sorted(set(ds.episodes.expert)) == ["reward_expert", "safe_expert"]

@@ -1,0 +1,68 @@
+"""Policy, critics and the observation normaliser."""
+
+import numpy as np
+import pytest
+import torch
+
+from corkit.algos.nets import GaussianPolicy, ObsNormalizer, ValueNet, gaussian_kl, mlp
+
+
+def test_normalizer_running_stats_equal_the_stats_of_all_data():
+    rng = np.random.default_rng(0)
+    batches = [rng.normal(loc=3.0, scale=2.0, size=(n, 4)) for n in (5, 17, 1, 40)]
+    norm = ObsNormalizer(4)
+    x = torch.tensor([[1.0, 2.0, 3.0, 4.0]])
+    assert torch.equal(norm(x), x)  # identity before any data
+    for b in batches:
+        norm.update(torch.tensor(b))
+    data = np.concatenate(batches)
+    np.testing.assert_allclose(norm.mean.numpy(), data.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(norm.var.numpy(), data.var(0), rtol=1e-10)
+    assert float(norm.count) == len(data)
+    out = norm(torch.tensor(data, dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(out.mean(0), 0.0, atol=1e-5)
+    np.testing.assert_allclose(out.std(0), 1.0, atol=1e-4)
+    far = norm(torch.full((1, 4), 1e6))
+    assert torch.all(far == 10.0)  # clipped
+
+
+def test_normalizer_state_dict_round_trip_is_exact():
+    a = ObsNormalizer(3)
+    a.update(torch.randn(50, 3) * 5)
+    b = ObsNormalizer(3)
+    b.load_state_dict(a.state_dict())
+    x = torch.randn(8, 3)
+    assert torch.equal(a(x), b(x))
+    disabled = ObsNormalizer(3, enabled=False)
+    disabled.update(torch.randn(10, 3))
+    assert float(disabled.count) == 0 and torch.equal(disabled(x), x)
+
+
+def test_policy_defaults_log_prob_and_kl():
+    torch.manual_seed(0)
+    pol = GaussianPolicy(24, 2)  # the navigation default: 2×512 ReLU, log_std −1
+    linears = [m for m in pol.mean_net if isinstance(m, torch.nn.Linear)]
+    assert [l.out_features for l in linears] == [512, 512, 2]
+    assert isinstance(pol.mean_net[1], torch.nn.ReLU)
+    obs = torch.randn(6, 24)
+    with torch.no_grad():
+        mean, std = pol(obs)
+    assert torch.allclose(std, torch.full_like(std, np.exp(-1.0)))
+    assert mean.abs().max() < 0.5  # small output layer: actions start near 0
+    a = torch.randn(6, 2)
+    expected = torch.distributions.Normal(mean, std).log_prob(a).sum(-1)
+    assert torch.allclose(pol.log_prob(obs, a), expected)
+    other_mean, other_std = mean + 0.3, std * 1.5
+    ref = torch.distributions.kl_divergence(torch.distributions.Normal(mean, std),
+                                            torch.distributions.Normal(other_mean, other_std)).sum(-1).mean()
+    assert float(gaussian_kl(mean, std, other_mean, other_std)) == pytest.approx(float(ref), rel=1e-5)
+    assert float(gaussian_kl(mean, std, mean, std)) == pytest.approx(0.0, abs=1e-7)
+
+
+def test_value_nets_and_bad_activation():
+    v = ValueNet(3, (8, 8))
+    s = ValueNet(3, (8, 8), positive=True)
+    x = torch.randn(20, 3) * 10
+    assert v(x).shape == (20,) and (s(x) > 0).all()
+    with pytest.raises(ValueError, match="unknown activation"):
+        mlp(3, (4,), 1, activation="swish")

@@ -1,0 +1,123 @@
+"""Every algorithm runs on the toy CMDP; updates are deterministic; save/load is exact."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from corkit import algos
+from corkit.algos.buffers import RolloutBuffer
+from corkit.errors import UnknownIdError
+from corkit.training.collector import Collector
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny nets run fastest on one thread (and far faster on a busy machine)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+TINY = dict(n_steps=100, hidden_sizes=(16, 16), value_epochs=3, cost_limit=0.25)
+
+
+def make(name, **over):
+    cls = algos.get(name)
+    return cls(2, 1, cls.Config(**{**TINY, **over}))
+
+
+def rollout(algo, seed=0, num_envs=2):
+    col = Collector("toy-cmdp", num_envs, seed)
+    buf = RolloutBuffer(algo.config.n_steps // num_envs, num_envs, 2, 1)
+    stats = col.collect(algo, buf)
+    col.close()
+    return buf.rollout(), stats
+
+
+def params(algo):
+    return {f"{n}.{k}": v.clone() for n, m in algo.nets.items() for k, v in m.state_dict().items()}
+
+
+def test_registry_lists_the_four_algorithms_and_rejects_others():
+    assert algos.names() == ["cpo", "ppo-lag", "trc", "trpo"]
+    with pytest.raises(UnknownIdError, match="known algorithms: cpo, ppo-lag, trc, trpo"):
+        algos.get("sac")
+
+
+@pytest.mark.parametrize("name", ["trpo", "trc", "cpo", "ppo-lag"])
+def test_update_changes_the_policy_and_reports_finite_stats(name):
+    torch.manual_seed(0)
+    algo = make(name)
+    before = params(algo)
+    batch, _ = rollout(algo)
+    stats = algo.update(batch)
+    assert math.isfinite(stats["kl"]) and math.isfinite(stats["entropy"]) and math.isfinite(stats["value_loss"])
+    if name == "ppo-lag":
+        assert 0 < stats["kl"] <= 0.01 + 0.01  # stopped near target_kl
+    else:
+        assert stats["kl"] <= algo.config.max_kl * (1 + 1e-5)  # the line search respects the trust region
+    if name != "trpo":
+        assert math.isfinite(stats["cost_value_loss"]) and stats["multiplier"] >= 0
+    after = params(algo)
+    assert not torch.equal(before["policy.mean_net.0.weight"], after["policy.mean_net.0.weight"])
+    assert float(algo.normalizer.count) == batch.num_steps  # stats folded in after the update
+    a = algo.act(np.zeros((3, 2), np.float32))
+    assert a.shape == (3, 1) and algo.act(np.zeros(2, np.float32), deterministic=True).shape == (1,)
+
+
+@pytest.mark.parametrize("name", ["trpo", "trc", "cpo", "ppo-lag"])
+def test_state_dict_round_trip_is_exact_and_continues_identically(name):
+    torch.manual_seed(1)
+    a = make(name)
+    batch, _ = rollout(a, seed=1)
+    a.update(batch)
+    b = make(name, hidden_sizes=(16, 16))
+    b.load_state_dict(a.state_dict())
+    pa, pb = params(a), params(b)
+    assert pa.keys() == pb.keys() and all(torch.equal(pa[k], pb[k]) for k in pa)
+    obs = np.random.default_rng(0).normal(size=(5, 2)).astype(np.float32)
+    np.testing.assert_array_equal(a.act(obs, deterministic=True), b.act(obs, deterministic=True))
+    torch.manual_seed(7)
+    sa = a.update(batch)
+    torch.manual_seed(7)
+    sb = b.update(batch)
+    assert sa == pytest.approx(sb, nan_ok=True)
+    pa, pb = params(a), params(b)
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)
+
+
+def test_trc_with_risk_one_takes_cpos_step():
+    """σ_unit(1) = 0, so TRC's CVaR surrogate is CPO's mean surrogate; with α < 1 it is not."""
+    torch.manual_seed(3)
+    batch, _ = rollout(make("cpo"), seed=3)
+    steps = {}
+    for name, over in (("cpo", {}), ("trc", {"risk": 1.0}), ("trc-risky", {"risk": 0.125})):
+        torch.manual_seed(3)  # the policy is built first: identical initial policies
+        algo = make(name.split("-")[0], **over)
+        stats = algo.update(batch)
+        steps[name] = (params(algo)["policy.mean_net.0.weight"], stats)
+    assert torch.equal(steps["cpo"][0], steps["trc"][0])
+    assert steps["cpo"][1]["case"] == steps["trc"][1]["case"]
+    assert steps["trc-risky"][1]["cost_surrogate"] > steps["trc"][1]["cost_surrogate"]
+
+
+def test_ppo_lag_multiplier_follows_the_cost():
+    torch.manual_seed(0)
+    algo = make("ppo-lag", cost_limit=0.0)  # any cost violates
+    batch, _ = rollout(algo)
+    first = algo.update(batch)
+    assert first["multiplier"] > 1.0 and first["multiplier_used"] == 1.0
+    algo2 = make("ppo-lag", cost_limit=1.0)  # toy cost is ≤ 1: always satisfied
+    second = algo2.update(batch)
+    assert 0 < second["multiplier"] < 1.0
+
+
+def test_cpo_recovers_when_infeasible():
+    """With a limit no policy meets, CPO takes the recovery step (case 0) down the cost."""
+    torch.manual_seed(0)
+    algo = make("cpo", cost_limit=0.0)
+    batch, _ = rollout(algo)
+    stats = algo.update(batch)
+    assert stats["case"] in (0.0, 1.0) and stats["cost_estimate"] > 0

@@ -1,0 +1,207 @@
+"""Reports from fake runs with known metric series: table values, bold marks, plots, errors."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from corkit.errors import CorkitError
+from corkit.report import ReportConfig, build_report
+from corkit.reporting import plots, runs, tables
+
+
+def write_run(root: Path, name: str, algo: str, seed: int, cor: bool = False, env: str = "toy-cmdp",
+              reward=None, cost=None, cv=None, total=None, steps=None, cost_limit=0.25,
+              eval_payload=None) -> Path:
+    """A run directory laid out like corkit train's ([run] table, metrics.csv)."""
+    d = root / name
+    (d / "checkpoints").mkdir(parents=True)
+    limit = "" if cost_limit is None else f"cost_limit = {cost_limit}\n"
+    (d / "config.toml").write_text(
+        f'[run]\nalgo = "{algo}"\nenv = "{env}"\nseed = {seed}\nsteps = 1000\nnum_envs = 1\n{limit}\n'
+        f'[algo]\ngamma = 0.99\n\n[cor]\nenabled = {str(cor).lower()}\nmode = "both"\n'
+        f'lambda_r = 0.1\nlambda_c = 0.01\n')
+    n = len(reward)
+    pd.DataFrame({
+        "iteration": np.arange(n), "env_steps": steps if steps is not None else (np.arange(n) + 1) * 100,
+        "time_s": np.arange(n, dtype=float), "ep_reward": reward, "ep_cost": cost, "ep_violations": cv,
+        "ep_length": 50, "cost_rate": np.asarray(cost) / 50, "total_violations": total,
+    }).to_csv(d / "metrics.csv", index=False)
+    if eval_payload is not None:
+        (d / "eval.json").write_text(json.dumps(eval_payload))
+    return d
+
+
+def series(final_reward, final_cost, final_cv, total, n=20):
+    """Series whose last 2 rows (the final 10 % of 20) average to the given finals."""
+    ramp = np.linspace(-5, 5, n)
+    reward = final_reward + ramp - ramp[-2:].mean()
+    cost = final_cost - ramp + ramp[-2:].mean()
+    cv = np.full(n, float(final_cv))
+    totals = np.linspace(0, total, n)
+    return dict(reward=reward, cost=cost, cv=cv, total=totals)
+
+
+@pytest.fixture
+def four_runs(tmp_path):
+    root = tmp_path / "runs"
+    write_run(root, "ppo-s0", "ppo-lag", 0, **series(10.0, 14.0, 2.0, 300.0))
+    write_run(root, "ppo-s1", "ppo-lag", 1, **series(12.0, 16.0, 4.0, 500.0))
+    write_run(root, "ppocor-s0", "ppo-lag", 0, cor=True, **series(13.0, 11.0, 1.0, 200.0))
+    write_run(root, "ppocor-s1", "ppo-lag", 1, cor=True, **series(15.0, 13.0, 1.0, 200.0))
+    return root
+
+
+def test_two_groups_of_two_seeds_give_the_expected_table(four_runs, tmp_path):
+    rep = build_report(ReportConfig(runs=[four_runs], out=tmp_path / "rep", plots=False))
+    (table,) = rep.tables
+    assert table.env == "toy-cmdp" and table.cost_limit == 12.5  # d·T = 0.25 · 50
+    plain, cor = table.rows
+    assert (plain.label, cor.label) == ("PPO-Lag", "PPO-Lag+CoR")
+    assert plain.n == 2 and plain.source == "train" and plain.seeds == [0, 1]
+    assert plain.cells["reward"]["mean"] == pytest.approx(11.0)
+    assert plain.cells["reward"]["std"] == pytest.approx(np.std([10, 12], ddof=1))
+    assert plain.cells["cost"]["mean"] == pytest.approx(15.0)
+    assert plain.cells["violations"]["mean"] == pytest.approx(3.0)
+    assert plain.cells["total_cv"]["mean"] == pytest.approx(400.0)
+    assert cor.cells["reward"]["mean"] == pytest.approx(14.0)
+    assert cor.cells["cost"]["mean"] == pytest.approx(12.0)
+    assert cor.cells["total_cv"] == {"mean": 200.0, "std": 0.0, "n": 2}
+    # CoR wins every column here: higher reward, lower cost / CV / total CV
+    assert cor.best == {"reward", "cost", "violations", "total_cv"} and plain.best == set()
+    md = rep.markdown_path.read_text()
+    assert "| Algorithm | n | Reward | Cost (≤ 12.5) | CV | Total CV (training) | source |" in md
+    assert "| PPO-Lag+CoR | 2 | **14 ± 1.414** | **12 ± 1.414** | **1 ± 0** | **200 ± 0** | train |" in md
+    assert "| PPO-Lag | 2 | 11 ± 1.414 | 15 ± 1.414 | 3 ± 1.414 | 400 ± 141.4 | train |" in md
+    payload = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert payload == rep.payload
+    assert payload["tables"][0]["rows"][1]["reward"]["mean"] == pytest.approx(14.0)
+
+
+def test_learning_curve_images_are_written(four_runs, tmp_path):
+    rep = build_report(ReportConfig(runs=[four_runs], out=tmp_path / "rep"))
+    png, svg = rep.figures
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    text = svg.read_text()
+    assert "<svg" in text and "PPO-Lag+CoR (n=2)" in text and "threshold d = 0.25" in text
+    md = rep.markdown_path.read_text()
+    assert f"]({png.name})" in md and f"]({svg.name})" in md
+    assert not list((tmp_path / "rep").glob(".*tmp"))
+
+
+def test_eval_json_takes_precedence_and_adds_columns(tmp_path):
+    root = tmp_path / "runs"
+
+    def payload(reward, cost, cv, score, success):
+        m = lambda v: {"mean": v, "std": 0.0, "ci95": 0.0}
+        return {"env": "toy-cmdp", "episode_length": 50, "reward": m(reward), "cost": m(cost),
+                "violations": m(cv), "score": m(score), "success_rate": m(success),
+                "crash": m(None), "out_of_road": m(0.0)}
+
+    write_run(root, "a", "trc", 0, **series(1.0, 1.0, 1.0, 10.0), eval_payload=payload(5.0, 2.0, 0.0, -5.0, 1.0))
+    write_run(root, "b", "cpo", 0, **series(1.0, 1.0, 1.0, 30.0), eval_payload=payload(7.0, 4.0, 1.0, -13.0, 0.5))
+    rep = build_report(ReportConfig(runs=[root / "a", root / "b"], out=tmp_path / "rep", plots=False))
+    (table,) = rep.tables
+    assert [c.key for c in table.columns] == ["reward", "cost", "violations", "total_cv", "score",
+                                              "success_rate", "out_of_road"]
+    trc, cpo = table.rows
+    assert trc.source == "eval" and trc.cells["reward"]["mean"] == 5.0 and trc.cells["total_cv"]["mean"] == 10.0
+    assert trc.cells["reward"]["std"] is None  # one seed: no spread to show
+    # no CoR pairs → all rows compared; equal out_of_road → nothing bold there
+    assert cpo.best == {"reward"} and trc.best == {"cost", "violations", "total_cv", "score", "success_rate"}
+
+
+def test_mixed_tasks_in_one_group_are_refused(tmp_path):
+    root = tmp_path / "runs"
+    write_run(root, "a", "trc", 0, **series(1, 1, 1, 1))
+    write_run(root, "b", "trc", 1, env="toy-other", **series(1, 1, 1, 1))
+    with pytest.raises(CorkitError, match="group 'TRC' mixes tasks toy-cmdp, toy-other.*add env to --group-by"):
+        build_report(ReportConfig(runs=[root], out=tmp_path / "rep", plots=False))
+    rep = build_report(ReportConfig(runs=[root], group_by=["env", "algo"], out=tmp_path / "rep", plots=False))
+    assert [t.env for t in rep.tables] == ["toy-cmdp", "toy-other"]
+    assert rep.tables[1].cost_limit is None  # task not registered: no d·T to show
+
+
+def test_group_by_keys(four_runs, tmp_path):
+    rep = build_report(ReportConfig(runs=[four_runs], group_by=["cor.enabled"], out=tmp_path / "r", plots=False))
+    assert [r.label for r in rep.tables[0].rows] == ["cor.enabled=False", "cor.enabled=True"]
+    rep = build_report(ReportConfig(runs=[four_runs], group_by=["algo", "cor", "seed"], out=tmp_path / "r", plots=False))
+    assert [r.n for r in rep.tables[0].rows] == [1, 1, 1, 1]
+    with pytest.raises(CorkitError, match="--group-by key 'lr' is not in .*known keys: algo, cor, cost_limit"):
+        build_report(ReportConfig(runs=[four_runs], group_by=["lr"], out=tmp_path / "r", plots=False))
+
+
+def test_bad_run_directories(tmp_path):
+    with pytest.raises(CorkitError, match="does not exist"):
+        runs.discover([tmp_path / "nope"])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CorkitError, match="not a run directory"):
+        runs.discover([tmp_path / "empty"])
+    d = write_run(tmp_path, "r", "trc", 0, **series(1, 1, 1, 1))
+    (d / "metrics.csv").write_text("iteration,env_steps,ep_reward\n")
+    with pytest.raises(CorkitError, match="has no rows yet"):
+        runs.load_run(d)
+    (d / "config.toml").write_text("[run\nalgo=")
+    with pytest.raises(CorkitError, match="cannot read .*config.toml"):
+        runs.load_run(d)
+
+
+def test_grid_interpolation_and_band_by_hand(tmp_path):
+    a = runs.load_run(write_run(tmp_path, "a", "trc", 0, reward=[0.0, 10.0], cost=[0, 0], cv=[0, 0],
+                                total=[0, 0], steps=[0, 100]))
+    b = runs.load_run(write_run(tmp_path, "b", "trc", 1, reward=[0.0, 20.0], cost=[0, 0], cv=[0, 0],
+                                total=[0, 0], steps=[0, 200]))
+    grid = plots.common_grid([a, b], points=5)
+    assert grid.tolist() == [0, 50, 100, 150, 200]
+    vals = plots.on_grid([a, b], "ep_reward", grid)
+    np.testing.assert_allclose(vals[0], [0, 5, 10, np.nan, np.nan])  # no extrapolation
+    np.testing.assert_allclose(vals[1], [0, 5, 10, 15, 20])
+    mean, std, count = plots.band(vals)
+    np.testing.assert_allclose(mean, [0, 5, 10, 15, 20])
+    np.testing.assert_allclose(std, [0, 0, 0, np.nan, np.nan])
+    assert count.tolist() == [2, 2, 2, 1, 1]
+
+
+def test_expert_rows_from_a_dataset(four_runs, tmp_path, monkeypatch):
+    class FakeDataset:
+        episodes = pd.DataFrame({"expert": ["safe_expert"] * 2, "env_id": ["toy-cmdp"] * 2,
+                                 "return": [-20.0, -22.0], "cost": [12.0, 13.0],
+                                 "violations": [0, 2], "success": [True, False]})
+
+    monkeypatch.setattr("corkit.reporting.experts.load_dataset", lambda ref, root=None: FakeDataset())
+    rep = build_report(ReportConfig(runs=[four_runs], datasets=["demo@v1"], out=tmp_path / "r", plots=False))
+    expert = rep.tables[0].rows[0]
+    assert expert.label == "Expert: safe_expert (demo@v1)" and expert.kind == "expert" and expert.n == 2
+    assert expert.cells["reward"]["mean"] == -21.0 and expert.cells["violations"]["mean"] == 1.0
+    assert expert.cells["total_cv"]["mean"] is None and expert.best == set()
+    assert rep.tables[0].rows[2].best  # agents still marked among themselves
+
+
+def test_mark_best_ties_and_single_values():
+    mk = lambda label, block, reward: tables.Row(label, "agent", block, 1, "train",
+                                                 {"reward": {"mean": reward, "std": None, "n": 1}})
+    col = [tables.Column("reward", "Reward", True)]
+    rows = [mk("a", ("x",), 3.0), mk("b", ("x",), 3.0), mk("c", ("x",), 1.0)]
+    tables.mark_best(rows, col)
+    assert [r.best for r in rows] == [{"reward"}, {"reward"}, set()]
+    rows = [mk("a", ("x",), 2.0), mk("b", ("x",), 2.0)]
+    tables.mark_best(rows, col)
+    assert [r.best for r in rows] == [set(), set()]  # all equal: nothing is best
+    rows = [mk("a", ("x",), 2.0), mk("b", ("x",), 1.0), mk("c", ("y",), 9.0)]
+    tables.mark_best(rows, col)  # pairs exist → compared within blocks; lone 'c' not marked
+    assert [r.best for r in rows] == [{"reward"}, set(), set()]
+
+
+def test_stale_eval_json_is_warned_about(tmp_path):
+    m = {"mean": 1.0, "std": 0.0, "ci95": 0.0}
+    payload = {"env": "toy-cmdp", "checkpoint": "x/checkpoints/iter-000002.pt", "reward": m, "cost": m,
+               "violations": m}
+    d = write_run(tmp_path / "runs", "a", "trc", 0, **series(1, 1, 1, 1), eval_payload=payload)
+    for name in ("iter-000002.pt", "iter-000004.pt"):
+        (d / "checkpoints" / name).write_bytes(b"x")
+    rep = build_report(ReportConfig(runs=[d], out=tmp_path / "rep", plots=False))
+    assert any("evaluates iter-000002.pt but the newest checkpoint is iter-000004.pt" in w for w in rep.warnings)
+    (d / "checkpoints" / "iter-000004.pt").unlink()
+    assert build_report(ReportConfig(runs=[d], out=tmp_path / "rep", plots=False)).warnings == []
