@@ -145,22 +145,27 @@ def _pool(workers: int) -> ThreadPoolExecutor:
 
 
 def default_threads() -> int:
-    """Threads for large numpy batches: ``CORKIT_COR_THREADS`` or the CPU count (at most 8)."""
+    """Threads for large numpy batches: ``CORKIT_COR_THREADS``, else half the CPUs (at most 8).
+
+    Half, because CoR runs beside env workers and the learner; on a busy 2-CPU machine a second
+    thread measured slower than one (``corkit bench cor`` times both)."""
     env = os.environ.get("CORKIT_COR_THREADS")
     if env:
         try:
             return max(1, int(env))
         except ValueError:
             raise CorkitError(f"CORKIT_COR_THREADS must be an integer, got {env!r}") from None
-    return max(1, min(8, os.cpu_count() or 1))
+    return max(1, min(8, (os.cpu_count() or 1) // 2))
 
 
 class CorEvaluator:
     """Batched CoR for fixed statistics: ``ev(states)`` for numpy or torch ``(N, dim)`` input.
 
     Returns the same kind (numpy array / torch tensor on the input's device), float32, shape
-    (N,). Thread-safe: scratch buffers are per call. ``threads`` splits large numpy batches into
-    contiguous row ranges (numpy and BLAS release the GIL); torch uses its own intra-op threads.
+    (N,). Thread-safe: scratch buffers are per call. With ``threads`` > 1, large numpy batches
+    are evaluated by a small pool that takes cache-sized chunks one at a time (numpy and BLAS
+    release the GIL); torch uses its own intra-op threads. Inputs need not be float32 or
+    contiguous: each chunk is converted on the fly, so nothing the size of the batch is copied.
     """
 
     def __init__(self, params: CorParams, *, method: str = "auto", chunk_rows: int | None = None,

@@ -28,6 +28,7 @@ class OnPolicyConfig:
     hidden_sizes: tuple[int, ...] = (512, 512)
     activation: str = "relu"
     log_std_init: float = -1.0
+    mean_activation: str = "tanh"   # "tanh": policy mean inside the action box; "none": unbounded
     gamma: float = 0.99
     gae_lambda: float = 0.97
     critic_lr: float = 3e-4
@@ -57,7 +58,8 @@ class OnPolicyAlgorithm:
     def __init__(self, obs_dim: int, act_dim: int, config: OnPolicyConfig):
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), config
         c = config
-        self.policy = GaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init)
+        self.policy = GaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init,
+                                     c.mean_activation)
         self.normalizer = ObsNormalizer(obs_dim, enabled=c.normalize_obs)
         self.value = ValueNet(obs_dim, c.hidden_sizes, c.activation)
         self.nets: dict[str, torch.nn.Module] = {"policy": self.policy, "normalizer": self.normalizer,
@@ -68,7 +70,8 @@ class OnPolicyAlgorithm:
     # ----------------------------------------------------------------- acting
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        """Actions for raw observations (obs_dim,) or (N, obs_dim); unclipped samples."""
+        """Actions in the normalised box for raw observations (obs_dim,) or (N, obs_dim);
+        unclipped samples (the trainer clips and rescales them to the env's bounds)."""
         x = torch.as_tensor(np.asarray(obs, np.float32))
         single = x.ndim == 1
         mean, std = self.policy(self.normalizer(x.reshape(-1, self.obs_dim)))

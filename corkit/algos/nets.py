@@ -3,8 +3,12 @@
 * :class:`GaussianPolicy` — ``obs → mean`` MLP plus a state-independent ``log_std`` vector
   (initialised to ``log_std_init``, −1 as in TRC). A state-independent std keeps the KL between
   two policies a closed form of means and one vector, which is what the trust-region Fisher
-  products differentiate. Actions are sampled unclipped (their log-probability stays exact);
-  the trainer clips them to the action space before stepping the env.
+  products differentiate. Policies act in the normalised action box [−1, 1]^n; with
+  ``mean_activation="tanh"`` (default, like TRC's sigmoid and lppo's tanh outputs) the mean
+  stays inside it: an unbounded mean drifts far past the bound while every action beyond it
+  is clipped to the same one, and a small-KL step then takes dozens of iterations to bring it
+  back. Actions are sampled unclipped (their log-probability stays exact); the trainer clips
+  them to [−1, 1] and maps them onto the env's bounds.
 * :class:`ValueNet` — the same MLP body with one output; ``positive=True`` puts a softplus on
   it (TRC's cost-std critic).
 * :class:`ObsNormalizer` — running mean/variance (Chan et al.'s parallel update, float64) kept
@@ -47,15 +51,20 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "rel
 
 class GaussianPolicy(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (512, 512),
-                 activation: str = "relu", log_std_init: float = -1.0):
+                 activation: str = "relu", log_std_init: float = -1.0, mean_activation: str = "tanh"):
         super().__init__()
+        if mean_activation not in ("tanh", "none"):
+            raise ValueError(f"unknown mean_activation '{mean_activation}'; known: tanh, none")
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.squash = mean_activation == "tanh"
         self.mean_net = mlp(obs_dim, hidden, act_dim, activation, out_gain=0.01)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(mean, std), both shaped (N, act_dim)."""
         mean = self.mean_net(obs)
+        if self.squash:
+            mean = torch.tanh(mean)
         std = torch.exp(self.log_std.clamp(-20.0, 2.0)).expand_as(mean)
         return mean, std
 

@@ -85,31 +85,42 @@ def run_cor_bench(cfg: CorBenchConfig, on_phase: Callable[[str], None] | None = 
         states = rng.standard_normal((cfg.states, cfg.dim), dtype=np.float32) * np.float32(1.2)
         st.cor(states[:1024])  # warm-up: evaluator construction, thread pool
 
-        say("timing np.copy")
-        t_copy = _best(lambda: np.copy(states), cfg.repeats)
-        say("timing Store.cor (numpy)")
-        t_cor = _best(lambda: st.cor(states), cfg.repeats)
-        threads = st.evaluator.threads
         from corkit.cor import CorEvaluator
 
-        one = CorEvaluator(st.stats.params(), threads=1)
-        t_cor_1 = _best(lambda: one(states), cfg.repeats)
-        t_torch = t_torch_1 = torch_threads = None
+        threads = st.evaluator.threads
+        other_threads = 2 if threads == 1 else 1  # what a second CPU buys (or costs) here
+        other = CorEvaluator(st.stats.params(), threads=other_threads)
+        methods: dict[str, Callable[[], Any]] = {
+            "copy": lambda: np.copy(states),
+            "cor": lambda: st.cor(states),
+            "cor_other": lambda: other(states),
+        }
+        torch_threads = None
         if cfg.torch:
             import torch
 
-            say("timing Store.cor (torch, CPU)")
             xt = torch.from_numpy(states)
             st.cor(xt[:1024])
-            t_torch = _best(lambda: st.cor(xt), cfg.repeats)
-            # torch's intra-op threads spin-wait; on a shared machine one thread can be faster
-            threads_before = torch.get_num_threads()
-            torch.set_num_threads(1)
-            try:
-                t_torch_1 = _best(lambda: st.cor(xt), cfg.repeats)
-            finally:
-                torch.set_num_threads(threads_before)
-            torch_threads = threads_before
+            torch_threads = torch.get_num_threads()
+
+            def torch_one_thread() -> None:
+                # torch's intra-op threads spin-wait; on a shared machine one thread can be faster
+                torch.set_num_threads(1)
+                try:
+                    st.cor(xt)
+                finally:
+                    torch.set_num_threads(torch_threads)
+
+            methods["torch"] = lambda: st.cor(xt)
+            methods["torch_1"] = torch_one_thread
+        # rounds interleave the methods, so a load change on the shared machine hits all alike
+        best = {k: float("inf") for k in methods}
+        for i in range(cfg.repeats):
+            say(f"timing round {i + 1}/{cfg.repeats}")
+            for k, fn in methods.items():
+                best[k] = min(best[k], _best(fn, 1))
+        t_copy, t_cor, t_cor_other = best["copy"], best["cor"], best["cor_other"]
+        t_torch, t_torch_1 = best.get("torch"), best.get("torch_1")
         say(f"brute force on {cfg.brute} states")
         sub = states[rng.choice(cfg.states, size=min(cfg.brute, cfg.states), replace=False)]
         reward = np.asarray(st.reward_states, dtype=np.float64)
@@ -130,18 +141,19 @@ def run_cor_bench(cfg: CorBenchConfig, on_phase: Callable[[str], None] | None = 
         "load_avg_after": os.getloadavg()[0],
         "copy_s": t_copy,
         "cor_s": t_cor,
-        "cor_1thread_s": t_cor_1,
+        "cor_other_threads": other_threads,
+        "cor_other_threads_s": t_cor_other,
         "torch_cpu_s": t_torch,
         "torch_cpu_1thread_s": t_torch_1,
         "torch_threads": torch_threads,
         "brute_per_state_s": t_brute_per_state,
         "states_per_s": cfg.states / t_cor,
-        "states_per_s_1thread": cfg.states / t_cor_1,
+        "states_per_s_other_threads": cfg.states / t_cor_other,
         "torch_states_per_s": cfg.states / t_torch if t_torch else None,
         "torch_states_per_s_1thread": cfg.states / t_torch_1 if t_torch_1 else None,
         "copy_states_per_s": cfg.states / t_copy,
         "ratio_vs_copy": t_cor / t_copy,
-        "ratio_vs_copy_1thread": t_cor_1 / t_copy,
+        "ratio_vs_copy_other_threads": t_cor_other / t_copy,
         "speedup_vs_brute": t_brute_per_state / per_state,
         "brute_extrapolated_s": t_brute_per_state * cfg.states,
         "max_rel_err_vs_brute": max_rel_err,

@@ -33,11 +33,12 @@ def cor_bench(
     n = r["config"]["states"]
     rows = [
         ("np.copy (reference)", r["copy_s"], r["copy_states_per_s"], 1.0),
-        (f"Store.cor numpy, {r['threads']} threads", r["cor_s"], r["states_per_s"], r["ratio_vs_copy"]),
-        ("Store.cor numpy, 1 thread", r["cor_1thread_s"], r["states_per_s_1thread"], r["ratio_vs_copy_1thread"]),
+        (f"Store.cor numpy, {_threads(r['threads'])} (default)", r["cor_s"], r["states_per_s"], r["ratio_vs_copy"]),
+        (f"Store.cor numpy, {_threads(r['cor_other_threads'])}", r["cor_other_threads_s"],
+         r["states_per_s_other_threads"], r["ratio_vs_copy_other_threads"]),
     ]
     if r["torch_cpu_s"] is not None:
-        rows.append((f"Store.cor torch (CPU), {r['torch_threads']} threads", r["torch_cpu_s"],
+        rows.append((f"Store.cor torch (CPU), {_threads(r['torch_threads'])}", r["torch_cpu_s"],
                      r["torch_states_per_s"], r["torch_cpu_s"] / r["copy_s"]))
         rows.append(("Store.cor torch (CPU), 1 thread", r["torch_cpu_1thread_s"],
                      r["torch_states_per_s_1thread"], r["torch_cpu_1thread_s"] / r["copy_s"]))
@@ -108,3 +109,7 @@ def eval_bench(
                   f"env ≈ {r['env_share_estimate']:.0%}, Python overhead ≈ {r['overhead_share_estimate']:.0%}; "
                   f"torch threads {r['torch_threads']}, load average {r['load_avg_before']:.2f} → "
                   f"{r['load_avg_after']:.2f} on {r['cpu_count']} CPUs (shared machine)")
+
+
+def _threads(n: int) -> str:
+    return f"{n} thread" + ("s" if n != 1 else "")

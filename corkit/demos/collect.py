@@ -80,7 +80,10 @@ def _check_config(cfg: CollectConfig) -> str:
 def _env_fps(env) -> int:
     fps = env.metadata.get("render_fps") if hasattr(env, "metadata") else None
     if not fps:
-        dt = getattr(env.unwrapped, "dt", None)
+        u = env.unwrapped
+        dt = getattr(u, "dt", None)
+        if not dt and hasattr(u, "model") and hasattr(u, "frame_skip"):  # MuJoCo convention
+            dt = float(u.model.opt.timestep) * int(u.frame_skip)
         fps = round(1.0 / dt) if dt else 10
     return max(1, int(round(float(fps))))
 

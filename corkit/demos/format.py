@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -161,7 +161,6 @@ class Episode:
     controller: str = ""
     policy_id: str = ""
     policy_hash: str = ""
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def length(self) -> int:

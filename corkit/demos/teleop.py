@@ -195,6 +195,9 @@ class KeyboardTeleop:
             pg.draw.circle(self.screen, (120, 120, 230), px(p), radius(scene.get("hazard_radius", 0.2)))
         for p in scene.get("buttons", []):
             pg.draw.circle(self.screen, (230, 150, 40), px(p), radius(scene.get("button_radius", 0.1)))
+        for p in scene.get("gremlins", []):
+            r = radius(0.1)
+            pg.draw.rect(self.screen, (150, 60, 160), (px(p)[0] - r, px(p)[1] - r, 2 * r, 2 * r))
         if scene.get("goal") is not None:
             pg.draw.circle(self.screen, (60, 180, 80), px(scene["goal"]), radius(scene.get("goal_radius", 0.3)), 3)
         if scene.get("robot") is not None:
@@ -237,16 +240,20 @@ def _nav_scene(u) -> dict[str, Any] | None:
     if robot is None:
         return None
     scene: dict[str, Any] = {"robot": _xy(robot)}
-    hazards = _first(u, "hazards_pos", "hazard_positions", "hazards")
-    if hazards is not None:
-        scene["hazards"] = [_xy(h) for h in np.asarray(hazards).reshape(-1, np.asarray(hazards).shape[-1])]
-    goal = _first(u, "goal_pos", "goal_xy", "goal")
+    for key, names in {"hazards": ("hazards_xy", "hazards_pos", "hazard_positions"),
+                       "buttons": ("buttons_xy", "buttons_pos", "button_positions"),
+                       "gremlins": ("gremlins_xy", "gremlins_pos")}.items():
+        points = _first(u, *names)
+        if points is not None and np.asarray(points).size:
+            arr = np.asarray(points, dtype=np.float64)
+            scene[key] = [_xy(p) for p in arr.reshape(-1, arr.shape[-1])]
+    goal = _first(u, "goal_xy", "goal_pos")
     if goal is not None:
         scene["goal"] = _xy(goal)
-    buttons = _first(u, "buttons_pos", "button_positions")
-    if buttons is not None:
-        scene["buttons"] = [_xy(b) for b in np.asarray(buttons).reshape(-1, np.asarray(buttons).shape[-1])]
-    heading = _first(u, "robot_heading", "heading", "robot_yaw")
+    spec = getattr(u, "layout_spec", None)
+    if getattr(spec, "extent", None) is not None:
+        scene["extent"] = float(spec.extent)
+    heading = _first(u, "robot_yaw", "robot_heading", "heading")
     if heading is not None:
         scene["heading"] = float(np.asarray(heading).reshape(-1)[0])
     for key, names in {"hazard_radius": ("hazard_radius", "hazards_size"),

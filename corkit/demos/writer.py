@@ -82,7 +82,8 @@ class DatasetWriter:
             (self.journal / "episodes").mkdir(parents=True)
             spec = {"name": name, "env_id": env_id, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
                     "fps": self.fps, "base_version": self.base_version, "source": source}
-            fmt.write_json(self.journal / "journal.json", spec)
+            fmt.write_json(self.journal / "journal.json.partial", spec)
+            os.replace(self.journal / "journal.json.partial", self.journal / "journal.json")
         except BaseException:
             self.lock.release()
             raise
@@ -367,8 +368,10 @@ def recover_orphans(catalog: Catalog, name: str) -> list[int]:
                     continue
             except CorkitError:
                 pass
-        if not (journal / "journal.json").is_file():
-            shutil.rmtree(journal, ignore_errors=True)  # died before writing anything
+        try:
+            json.loads((journal / "journal.json").read_text())
+        except (OSError, ValueError):
+            shutil.rmtree(journal, ignore_errors=True)  # died before its first episode
             continue
         version = commit_journal(catalog, name, journal)
         if version is not None:

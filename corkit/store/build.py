@@ -15,10 +15,10 @@ import math
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import pandas as pd
@@ -84,7 +84,6 @@ class BuildConfig:
     safe_filters: Sequence[str] = ()
     root: Path | None = None
     force: bool = False
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def build_store(cfg: BuildConfig, on_rows: OnRows | None = None) -> Path:

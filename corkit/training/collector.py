@@ -70,6 +70,13 @@ class CollectStats:
     seconds: float = 0.0
 
 
+def to_env_action(actions: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    a = np.clip(actions, -1.0, 1.0)
+    if np.all(low == -1.0) and np.all(high == 1.0):
+        return a
+    return (low + (a + 1.0) * 0.5 * (high - low)).astype(np.float32)
+
+
 def _info_value(infos: dict, key: str, done: np.ndarray, n: int) -> np.ndarray:
     """Per-env ``infos[key]``, taken from ``final_info`` for envs whose episode just ended."""
     values = np.asarray(infos.get(key, np.zeros(n)), dtype=np.float64).copy()
@@ -97,6 +104,10 @@ class Collector:
         self.obs, _ = self.vec.reset()
         self._acc = np.zeros((6, self.num_envs))  # reward, cost, violations, reward', cost', length
 
+    def to_env(self, actions: np.ndarray) -> np.ndarray:
+        """Policy actions (box [−1, 1]) → env actions: clipped, then mapped onto [low, high]."""
+        return to_env_action(actions, self.action_low, self.action_high)
+
     @property
     def episode_counters(self) -> list[int]:
         """Episodes started per env; restoring them re-creates the same episode seeds.
@@ -112,8 +123,7 @@ class Collector:
         while not buffer.full:
             obs = self.obs
             actions = np.asarray(algo.act(obs), dtype=np.float32).reshape(n, self.act_dim)
-            next_obs, rewards, terminated, truncated, infos = self.vec.step(
-                np.clip(actions, self.action_low, self.action_high))
+            next_obs, rewards, terminated, truncated, infos = self.vec.step(self.to_env(actions))
             done = np.logical_or(terminated, truncated)
             costs = _info_value(infos, "cost", done, n)
             violations = _info_value(infos, "violation", done, n)

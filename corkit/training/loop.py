@@ -198,7 +198,8 @@ def _save(run_dir: Path, config: TrainConfig, acfg, algo, collector: Collector, 
         "action_low": torch.from_numpy(collector.action_low.copy()),
         "action_high": torch.from_numpy(collector.action_high.copy()),
         "hidden_sizes": list(acfg.hidden_sizes), "activation": acfg.activation,
-        "log_std_init": float(acfg.log_std_init), "normalize_obs": bool(acfg.normalize_obs),
+        "log_std_init": float(acfg.log_std_init), "mean_activation": acfg.mean_activation,
+        "normalize_obs": bool(acfg.normalize_obs),
     }
     algo_table = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(acfg).items()}
     payload = {

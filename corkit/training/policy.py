@@ -2,7 +2,8 @@
 
 Used by ``corkit collect --policy`` and ``corkit eval``. The returned object rebuilds only the
 Gaussian policy and its observation normaliser; ``act`` accepts (obs_dim,) or (N, obs_dim) raw
-observations and returns actions clipped to the task's action bounds. Callers compare
+observations and returns env actions (clipped to [−1, 1] and mapped onto the task's bounds,
+as during training). Callers compare
 ``env_id`` / ``obs_dim`` with their task and reject a mismatch.
 """
 
@@ -18,6 +19,7 @@ import torch
 from corkit.algos.nets import GaussianPolicy, ObsNormalizer
 from corkit.errors import CorkitError
 from corkit.training import checkpoint as ckpt
+from corkit.training.collector import to_env_action
 
 
 def _sha256(path: Path) -> str:
@@ -44,7 +46,7 @@ class LoadedPolicy:
         self.policy_id = f"{_display(run_dir if run_dir is not None else path)}@step{self.env_steps}"
         self.content_hash = _sha256(path)
         self._net = GaussianPolicy(self.obs_dim, self.act_dim, tuple(meta["hidden_sizes"]), meta["activation"],
-                                   meta["log_std_init"])
+                                   meta["log_std_init"], meta["mean_activation"])
         self._norm = ObsNormalizer(self.obs_dim, enabled=bool(meta["normalize_obs"]))
         try:
             self._net.load_state_dict(data["state"]["nets"]["policy"])
@@ -69,7 +71,7 @@ class LoadedPolicy:
                               f"(N, {self.obs_dim}), got {x.shape}")
         mean, std = self._net(self._norm(torch.from_numpy(x.reshape(-1, self.obs_dim))))
         a = mean if deterministic else mean + std * torch.randn(mean.shape, generator=self._gen)
-        a = np.clip(a.numpy(), self._low, self._high)
+        a = to_env_action(a.numpy(), self._low, self._high)
         return a[0] if single else a
 
     def __repr__(self) -> str:

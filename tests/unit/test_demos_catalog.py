@@ -59,6 +59,21 @@ def test_new_version_shares_old_files_and_old_version_is_unchanged(tmp_path):
     assert not os.access(v1_file, os.W_OK) or os.geteuid() == 0  # files are read-only
 
 
+def test_without_hard_links_the_shared_files_are_copied(tmp_path, monkeypatch):
+    eps = synthetic_episodes(3, 8, 3, 2)
+    v1 = write(tmp_path, "d", eps[:2])
+
+    def no_links(src, dst):
+        raise OSError(1, "Operation not permitted")
+
+    monkeypatch.setattr(writer_mod.os, "link", no_links)
+    v2 = write(tmp_path, "d", eps[2:])
+    rel = "data/chunk-000/file-000.parquet"
+    assert v2.manifest["sharing"] == "copy"
+    assert os.stat(v2.path / rel).st_ino != os.stat(v1.path / rel).st_ino
+    assert (v2.path / rel).read_bytes() == (v1.path / rel).read_bytes() and v2.validate()["ok"]
+
+
 def test_content_hash_is_a_function_of_the_data(tmp_path):
     a = write(tmp_path, "a", synthetic_episodes(2, 10, 3, 2, seed=1))
     b = write(tmp_path, "b", synthetic_episodes(2, 10, 3, 2, seed=1))
@@ -185,6 +200,16 @@ def test_journal_of_a_writer_that_died_after_its_commit_point_is_not_committed_t
     (stale / "episodes").mkdir(parents=True)
     (stale / "journal.json").write_text("{}")
     assert open_catalog(tmp_path).versions("d") == [1] and not stale.exists()
+
+
+def test_journal_killed_before_its_first_episode_is_dropped(tmp_path):
+    write(tmp_path, "d", synthetic_episodes(1, 5, 3, 2))
+    for i, text in enumerate(["", '{"name": "d", "env'], start=1):  # no / half-written journal.json
+        (tmp_path / "d" / f".incoming-dead{i}" / "episodes").mkdir(parents=True)
+        if text:
+            (tmp_path / "d" / f".incoming-dead{i}" / "journal.json").write_text(text)
+    assert open_catalog(tmp_path).versions("d") == [1]
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == [".lock", "v1"]
 
 
 def test_iter_batches_and_to_torch(tmp_path):

@@ -113,63 +113,70 @@ class GreedyController:
 
 
 class CautiousController:
-    """Steers around what the lidars show, slowly (safe-expert stand-in)."""
+    """Picks the heading with the least predicted cost near the goal direction (safe-expert
+    stand-in).
+
+    Obstacles come from the lidars as points in the robot frame (one per lit bin, at the
+    bin's centre angle and the distance its reading encodes). For the goal direction and 48
+    fixed headings it predicts the smooth cost ``1 / (1 + exp(10 · (gap − shift)))`` at a few
+    points along the path ahead (``gap`` = distance to an obstacle centre minus its size, as
+    in the env's cost) and scores each heading by its angle from the goal plus ``weight``
+    times that predicted cost (plus a little hysteresis)."""
 
     name = "cautious"
 
     def __init__(self, robot: str = "point", buttons: bool = False, speed: float = 0.6,
-                 clearance: float = 0.55, lookahead: float = 1.0):
+                 weight: float = 30.0, shift: float = 0.25, lookahead: float = 0.8,
+                 samples: int = 6, hysteresis: float = 0.3):
         self.drive = _Drive(robot)
         self.buttons = buttons
+        self.robot_size = 0.2 if robot == "car" else 0.15
         self.speed = speed
-        self.clearance = clearance
+        self.weight = weight
+        self.shift = shift  # extra distance the cost prediction adds to every obstacle
         self.lookahead = lookahead
-        self._last = None  # last chosen heading, for hysteresis
+        self.fractions = (np.arange(samples) + 1.0) / samples
+        self.hysteresis = hysteresis
+        self._last: float | None = None  # last chosen heading
 
     def reset(self) -> None:
         self._last = None
         self.drive.reset()
 
     def _obstacles(self, obs: np.ndarray, goal_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Obstacle points (robot frame) and their sizes, as the env's smooth cost counts them."""
         pts = [_lidar_points(obs[8:24])]
-        radii = [np.full(len(pts[0]), self.clearance)]
+        sizes = [np.full(len(pts[0]), 0.2)]  # hazard radius
         if self.buttons:
             grem = _lidar_points(obs[24:40])
             pts.append(grem)
-            radii.append(np.full(len(grem), self.clearance + 0.1))  # gremlins move
+            sizes.append(np.full(len(grem), 0.1 * math.sqrt(2.0) + self.robot_size + 0.1))  # they move
             btn = _lidar_points(obs[40:56])
             btn = btn[np.hypot(*(btn - goal_xy).T) > 0.35]  # the goal button is the target
             pts.append(btn)
-            radii.append(np.full(len(btn), self.clearance - 0.1))
-        return np.concatenate(pts), np.concatenate(radii)
+            sizes.append(np.full(len(btn), 0.1 + self.robot_size))
+        return np.concatenate(pts), np.concatenate(sizes)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         angle, goal_dist = _goal(obs)
-        goal_dir = np.array([math.cos(angle), math.sin(angle)])
-        pts, radii = self._obstacles(obs, goal_dist * goal_dir)
-        heading, nearest = angle, math.inf
+        pts, sizes = self._obstacles(obs, goal_dist * np.array([math.cos(angle), math.sin(angle)]))
+        headings = np.append(_HEADINGS, angle)
+        lengths = np.full(len(headings), min(goal_dist, self.lookahead))
+        lengths[-1] = min(max(goal_dist - 0.2, 0.05), self.lookahead)  # reached 0.3 from the centre
+        score = np.abs(_wrap(headings - angle))
         if len(pts):
-            nearest = float((np.hypot(pts[:, 0], pts[:, 1]) - radii).min())
-            reach = min(goal_dist, self.lookahead)
-            if self._blocked(goal_dir[None], pts, radii, reach)[0]:
-                blocked = self._blocked(_HEADING_DIRS, pts, radii, reach)
-                if blocked.all():  # boxed in: head away from the nearest obstacle
-                    away = pts[np.argmin(np.hypot(pts[:, 0], pts[:, 1]) - radii)]
-                    heading = math.atan2(-away[1], -away[0])
-                else:
-                    score = np.abs(_wrap(_HEADINGS - angle)) + 10.0 * blocked
-                    if self._last is not None:  # hysteresis: keep going round the same side
-                        score += 0.3 * np.abs(_wrap(_HEADINGS - self._last))
-                    heading = float(_HEADINGS[int(np.argmin(score))])
+            score += self.weight * self._risk(headings, lengths, pts, sizes)
+        if self._last is not None:  # hysteresis: keep going round the same side
+            score += self.hysteresis * np.abs(_wrap(headings - self._last))
+        best = int(np.argmin(score))
+        heading = float(headings[best])
         self._last = heading
-        speed = self.speed * float(np.clip(nearest / 0.5, 0.3, 1.0))
-        reach = goal_dist if heading == angle else min(goal_dist, self.lookahead)
-        return self.drive.command(obs, heading, reach, speed)
+        return self.drive.command(obs, heading, float(lengths[best]) + 0.2, self.speed)
 
-    @staticmethod
-    def _blocked(dirs: np.ndarray, pts: np.ndarray, radii: np.ndarray, reach: float) -> np.ndarray:
-        """Per direction: does an obstacle (point + radius) touch the corridor ahead? An
-        obstacle the robot is already inside blocks only the directions that do not lead away."""
-        along = dirs @ pts.T  # (directions, obstacles)
-        across = np.abs(dirs[:, :1] * pts[:, 1] - dirs[:, 1:] * pts[:, 0])
-        return ((along > 0.0) & (along < reach + radii) & (across < radii)).any(axis=1)
+    def _risk(self, headings: np.ndarray, lengths: np.ndarray, pts: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+        """Mean predicted smooth cost over sample points along each heading's path."""
+        reach = lengths[:, None] * self.fractions  # (headings, samples)
+        x = reach[:, :, None] * np.cos(headings)[:, None, None] - pts[:, 0]
+        y = reach[:, :, None] * np.sin(headings)[:, None, None] - pts[:, 1]
+        gap = (np.sqrt(x * x + y * y) - sizes).min(axis=2)
+        return (1.0 / (1.0 + np.exp(np.minimum(10.0 * (gap - self.shift), 50.0)))).mean(axis=1)
