@@ -88,11 +88,27 @@ def _goal(obs: np.ndarray) -> tuple[float, float]:
 
 
 def _lidar_points(values: np.ndarray) -> np.ndarray:
-    """Obstacle points (robot frame) from a normalised 16-bin lidar, one per lit bin."""
-    closeness = values.astype(np.float64) * 0.3 + 0.3
-    lit = closeness > 1e-6
-    dist = LIDAR_MAX_DIST * (1.0 - closeness[lit])
-    return _BIN_DIRS[lit] * dist[:, None]
+    """Objects (robot frame points) decoded from a normalised 16-bin pseudo-lidar.
+
+    A bin that reads at least as much as its neighbours holds an object at the distance its
+    reading encodes; the aliasing shares of the neighbours (``a · s`` in the next bin,
+    ``(1 − a) · s`` in the previous one) give its angle inside the bin. A bin reading clearly
+    more than the aliasing of the decoded objects explains holds another object (placed at
+    the bin's centre angle)."""
+    v = np.clip(values.astype(np.float64) * 0.3 + 0.3, 0.0, 1.0)
+    nxt, prv = np.roll(v, -1), np.roll(v, 1)
+    peak = (v > 1e-6) & (v >= nxt) & (v >= prv)
+    s = np.where(peak, v, 1.0)
+    frac = np.clip(0.5 * (nxt / s + 1.0 - prv / s), 0.0, 1.0)  # two estimates of the share a
+    explained = np.zeros(LIDAR_BINS)
+    explained = np.maximum(explained, np.roll(np.where(peak, frac * v, 0.0), 1))  # from bin k−1
+    explained = np.maximum(explained, np.roll(np.where(peak, (1.0 - frac) * v, 0.0), -1))  # from k+1
+    extra = ~peak & (v > explained + 0.02)
+    width = 2.0 * math.pi / LIDAR_BINS
+    k = np.arange(LIDAR_BINS)
+    angle = np.concatenate([(k[peak] + frac[peak]) * width, _BIN_ANGLES[extra]])
+    dist = LIDAR_MAX_DIST * (1.0 - np.concatenate([v[peak], v[extra]]))
+    return np.stack([np.cos(angle) * dist, np.sin(angle) * dist], axis=1)
 
 
 class GreedyController:
