@@ -24,6 +24,8 @@ def collect_command(
     root: Optional[Path] = typer.Option(None, "--root", help="Datasets root (default $CORKIT_DATASETS or ./datasets)."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1, help="Cap on steps per episode (default: the task's)."),
     teleop_fps: float = typer.Option(20.0, "--teleop-fps", min=0, help="Human: frames per second of the teleop window."),
+    fresh: bool = typer.Option(False, "--fresh", help="The new version holds only this collect's episodes "
+                               "(earlier versions stay as they are)."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Record demonstrations into datasets/NAME/vK (LeRobot v3.0), one progress line per episode.
@@ -33,7 +35,7 @@ def collect_command(
     """
     cfg = CollectConfig(expert=expert, env_id=env, episodes=episodes, dataset=dataset, root=root,
                         seed=seed, controller=controller, policy=policy, max_steps=max_steps,
-                        teleop_fps=teleop_fps)
+                        teleop_fps=teleop_fps, fresh=fresh)
     kept: list[dict] = []
     bar = progress(transient=json_out)
     task = None

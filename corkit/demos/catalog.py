@@ -202,12 +202,13 @@ class Catalog:
 
     # ------------------------------------------------------------------------ writing
     def writer(self, name: str, *, env_id: str, obs_dim: int, act_dim: int, fps: int,
-               source: str = "") -> "DatasetWriter":
-        """Lock NAME and start staging its next version (see :class:`DatasetWriter`)."""
+               source: str = "", fresh: bool = False) -> "DatasetWriter":
+        """Lock NAME and start staging its next version (see :class:`DatasetWriter`); with
+        ``fresh`` that version holds only the new episodes."""
         from corkit.demos.writer import DatasetWriter
 
         return DatasetWriter(self, check_name(name), env_id=env_id, obs_dim=obs_dim,
-                             act_dim=act_dim, fps=fps, source=source)
+                             act_dim=act_dim, fps=fps, source=source, fresh=fresh)
 
     def recover(self, name: str) -> list[int]:
         """Commit orphaned journals of NAME (their writer died); returns the new versions.

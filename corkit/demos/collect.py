@@ -49,6 +49,7 @@ class CollectConfig:
     fps: int | None = None  # the dataset's fps; default from the env (1/dt) or 10
     teleop_fps: float = 20.0  # human: pace of the teleop window (0 = no waiting)
     teleop_script: Callable[[int], list] | None = None  # human: injected key events per frame
+    fresh: bool = False  # the new version holds only these episodes, not the previous version's
 
 
 @dataclass
@@ -191,7 +192,8 @@ def collect(cfg: CollectConfig, *, on_start: Callable[[], None] | None = None,
         source = make_source(cfg, env, obs_dim)
         catalog = open_catalog(cfg.root)
         with catalog.writer(cfg.dataset, env_id=cfg.env_id, obs_dim=obs_dim, act_dim=act_dim,
-                            fps=cfg.fps or _env_fps(env), source=f"collect --expert {cfg.expert}") as w:
+                            fps=cfg.fps or _env_fps(env), source=f"collect --expert {cfg.expert}",
+                            fresh=cfg.fresh) as w:
             kept, attempt = 0, 0
             if on_start is not None:
                 on_start()

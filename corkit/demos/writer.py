@@ -63,7 +63,7 @@ class DatasetWriter:
     """Stages episodes for the next version of one dataset name (see module docstring)."""
 
     def __init__(self, catalog: Catalog, name: str, *, env_id: str, obs_dim: int, act_dim: int,
-                 fps: int, source: str = ""):
+                 fps: int, source: str = "", fresh: bool = False):
         self.catalog, self.name = catalog, name
         self.env_id, self.obs_dim, self.act_dim, self.fps = env_id, int(obs_dim), int(act_dim), int(fps)
         self.directory = catalog.root / name
@@ -76,12 +76,16 @@ class DatasetWriter:
             if self.base_version is not None:
                 info = json.loads((catalog.path(name, self.base_version) / fmt.INFO_PATH).read_text())
                 self._check_base(info)
-                self.base_episodes, self.base_frames = info["total_episodes"], info["total_frames"]
+                if fresh:  # the next version holds only the new episodes (a pipeline's rerun)
+                    self.base_version = None
+                else:
+                    self.base_episodes, self.base_frames = info["total_episodes"], info["total_frames"]
             self.token = f"{time.time_ns():x}-{os.getpid()}"
             self.journal = self.directory / f"{JOURNAL_PREFIX}{self.token}"
             (self.journal / "episodes").mkdir(parents=True)
             spec = {"name": name, "env_id": env_id, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
-                    "fps": self.fps, "base_version": self.base_version, "source": source}
+                    "fps": self.fps, "base_version": self.base_version, "source": source,
+                    "fresh": bool(fresh)}
             fmt.write_json(self.journal / "journal.json.partial", spec)
             os.replace(self.journal / "journal.json.partial", self.journal / "journal.json")
         except BaseException:
@@ -256,8 +260,8 @@ def commit_journal(catalog: Catalog, name: str, journal: Path) -> int | None:
     schema = fmt.data_schema(feats)
 
     versions = catalog._committed_versions(name)
-    base_version = versions[-1] if versions else None
-    version = (base_version or 0) + 1
+    base_version = versions[-1] if versions and not spec.get("fresh") else None
+    version = (versions[-1] if versions else 0) + 1
     tmp = directory / f"{TMP_PREFIX}v{version}-{journal.name[len(JOURNAL_PREFIX):]}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)

@@ -30,6 +30,22 @@ def test_collect_json_summary_and_next_version(cli, tmp_path):
     assert out["dataset"] == "toy@v2" and out["total_episodes"] == 5 and out["violations_mean"] == 0
 
 
+def test_fresh_collect_starts_a_version_without_earlier_episodes(cli, tmp_path):
+    for controller in ("greedy", "cautious"):
+        res = cli("collect", "--expert", "reward", "--env", "toy-cmdp", "-n", "2", "--dataset", "toy",
+                  "--controller", controller, "--root", tmp_path, "--fresh", "--json")
+        assert res.exit_code == 0, res.output
+    v1, v2 = load("toy@v1", tmp_path), load("toy@v2", tmp_path)
+    assert len(v1.episodes) == 2 and len(v2.episodes) == 2
+    assert list(v2.episodes["controller"]) == ["cautious", "cautious"]
+    assert list(v2.episodes["episode_index"]) == [0, 1] and v2.states().shape == (100, 2)
+    assert v1.content_hash != v2.content_hash
+    # v1 is untouched and still validates
+    assert list(load("toy@v1", tmp_path).episodes["controller"]) == ["greedy", "greedy"]
+    res = cli("datasets", "validate", "toy@v2", "--root", tmp_path)
+    assert res.exit_code == 0, res.output
+
+
 def test_collect_table_and_progress(cli, tmp_path):
     res = cli("collect", "--expert", "reward", "--env", "toy-cmdp", "-n", "2", "--dataset", "toy",
               "--controller", "greedy", "--root", tmp_path)

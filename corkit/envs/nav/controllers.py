@@ -129,29 +129,26 @@ class GreedyController:
 
 
 class CautiousController:
-    """Picks the heading with the least predicted cost near the goal direction (safe-expert
+    """Plans a path that keeps a clearance from every obstacle the lidars show (safe-expert
     stand-in).
 
-    Obstacles come from the lidars as points in the robot frame (one per lit bin, at the
-    bin's centre angle and the distance its reading encodes). For the goal direction and 48
-    fixed headings it predicts the smooth cost ``1 / (1 + exp(10 · (gap − shift)))`` at a few
-    points along the path ahead (``gap`` = distance to an obstacle centre minus its size, as
-    in the env's cost) and scores each heading by its angle from the goal plus ``weight``
-    times that predicted cost (plus a little hysteresis)."""
+    Each step it decodes the lidars into obstacle points (robot frame), inflates each into a
+    disc (hazards: ``clearance``; gremlins and wrong buttons: their size plus the robot's plus
+    a margin; discs next to the goal shrink so the goal stays reachable), and runs Dijkstra on
+    a visibility graph: the robot, the goal, and 8 points around every disc, joined where the
+    straight segment misses all discs. It steers for the first point of the shortest path
+    (with a little hysteresis), at a moderate speed. Boxed in, it backs away from the nearest
+    obstacle."""
 
     name = "cautious"
 
-    def __init__(self, robot: str = "point", buttons: bool = False, speed: float = 0.6,
-                 weight: float = 30.0, shift: float = 0.25, lookahead: float = 0.8,
-                 samples: int = 6, hysteresis: float = 0.3):
+    def __init__(self, robot: str = "point", buttons: bool = False, speed: float = 0.8,
+                 clearance: float = 0.5, hysteresis: float = 0.2):
         self.drive = _Drive(robot)
         self.buttons = buttons
         self.robot_size = 0.2 if robot == "car" else 0.15
         self.speed = speed
-        self.weight = weight
-        self.shift = shift  # extra distance the cost prediction adds to every obstacle
-        self.lookahead = lookahead
-        self.fractions = (np.arange(samples) + 1.0) / samples
+        self.clearance = clearance  # robot centre to hazard centre
         self.hysteresis = hysteresis
         self._last: float | None = None  # last chosen heading
 
@@ -160,39 +157,81 @@ class CautiousController:
         self.drive.reset()
 
     def _obstacles(self, obs: np.ndarray, goal_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Obstacle points (robot frame) and their sizes, as the env's smooth cost counts them."""
+        """Obstacle points (robot frame) and the disc radius to keep out of."""
         pts = [_lidar_points(obs[8:24])]
-        sizes = [np.full(len(pts[0]), 0.2)]  # hazard radius
+        radii = [np.full(len(pts[0]), self.clearance)]
         if self.buttons:
             grem = _lidar_points(obs[24:40])
             pts.append(grem)
-            sizes.append(np.full(len(grem), 0.1 * math.sqrt(2.0) + self.robot_size + 0.1))  # they move
+            radii.append(np.full(len(grem), 0.1 * math.sqrt(2.0) + self.robot_size + 0.25))  # they move
             btn = _lidar_points(obs[40:56])
-            btn = btn[np.hypot(*(btn - goal_xy).T) > 0.35]  # the goal button is the target
+            btn = btn[np.hypot(*(btn - goal_xy).T) > 0.3]  # the goal button is the target
             pts.append(btn)
-            sizes.append(np.full(len(btn), 0.1 + self.robot_size))
-        return np.concatenate(pts), np.concatenate(sizes)
+            radii.append(np.full(len(btn), 0.1 + self.robot_size + 0.15))
+        pts, radii = np.concatenate(pts), np.concatenate(radii)
+        # the goal counts as reached 0.3 from its centre (buttons: on contact)
+        reach = 0.2 if self.buttons else 0.25
+        radii = np.minimum(radii, np.hypot(*(pts - goal_xy).T) + reach - 0.05)
+        return pts, radii
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         angle, goal_dist = _goal(obs)
-        pts, sizes = self._obstacles(obs, goal_dist * np.array([math.cos(angle), math.sin(angle)]))
-        headings = np.append(_HEADINGS, angle)
-        lengths = np.full(len(headings), min(goal_dist, self.lookahead))
-        lengths[-1] = min(max(goal_dist - 0.2, 0.05), self.lookahead)  # reached 0.3 from the centre
-        score = np.abs(_wrap(headings - angle))
+        goal_xy = goal_dist * np.array([math.cos(angle), math.sin(angle)])
+        pts, radii = self._obstacles(obs, goal_xy)
+        target = goal_xy
         if len(pts):
-            score += self.weight * self._risk(headings, lengths, pts, sizes)
-        if self._last is not None:  # hysteresis: keep going round the same side
-            score += self.hysteresis * np.abs(_wrap(headings - self._last))
-        best = int(np.argmin(score))
-        heading = float(headings[best])
+            target = self._first_waypoint(pts, radii, goal_xy)
+        heading = math.atan2(target[1], target[0])
         self._last = heading
-        return self.drive.command(obs, heading, float(lengths[best]) + 0.2, self.speed)
+        return self.drive.command(obs, heading, float(np.hypot(*target)), self.speed)
 
-    def _risk(self, headings: np.ndarray, lengths: np.ndarray, pts: np.ndarray, sizes: np.ndarray) -> np.ndarray:
-        """Mean predicted smooth cost over sample points along each heading's path."""
-        reach = lengths[:, None] * self.fractions  # (headings, samples)
-        x = reach[:, :, None] * np.cos(headings)[:, None, None] - pts[:, 0]
-        y = reach[:, :, None] * np.sin(headings)[:, None, None] - pts[:, 1]
-        gap = (np.sqrt(x * x + y * y) - sizes).min(axis=2)
-        return (1.0 / (1.0 + np.exp(np.minimum(10.0 * (gap - self.shift), 50.0)))).mean(axis=1)
+    def _first_waypoint(self, pts: np.ndarray, radii: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
+        dist = np.hypot(pts[:, 0], pts[:, 1])
+        inside = dist < radii
+        if inside.any():  # too close already: leave the nearest disc straight outwards
+            i = int(np.argmin(dist - radii))
+            if dist[i] < 0.8 * radii[i]:
+                return -pts[i] / max(dist[i], 1e-6)
+        ring = radii[:, None, None] * 1.08 * _RING[None]  # (obstacles, 8, 2)
+        nodes = np.concatenate([np.zeros((1, 2)), goal_xy[None], (pts[:, None, :] + ring).reshape(-1, 2)])
+        # nodes inside a disc are useless (the robot's own node excepted)
+        gaps = np.hypot(nodes[:, None, 0] - pts[:, 0], nodes[:, None, 1] - pts[:, 1]) - radii
+        keep = (gaps.min(axis=1) > 0) | (np.arange(len(nodes)) < 2)
+        nodes = nodes[keep]
+        # segment i → j is free when its closest approach to every disc centre exceeds the radius
+        a = nodes[:, None, None, :]
+        ab = nodes[None, :, None, :] - a
+        ac = pts[None, None, :, :] - a
+        t = np.clip((ab * ac).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+        miss = np.hypot(*(a + t[..., None] * ab - pts[None, None]).transpose(3, 0, 1, 2))
+        radii_now = np.where(inside, dist * 0.95, radii)  # discs we are in shrink to let us out
+        free = (miss >= radii_now).all(axis=2)
+        length = np.hypot(*(nodes[:, None, :] - nodes[None, :, :]).transpose(2, 0, 1))
+        w = np.where(free, length, np.inf)
+        to_goal = _dijkstra(w, 1)
+        first = w[0] + to_goal
+        first[0] = np.inf
+        if not np.isfinite(first).any():  # no way round: head for the goal and hope
+            return goal_xy
+        if self._last is not None:  # hysteresis: keep going round the same side
+            turn = np.abs(_wrap(np.arctan2(nodes[:, 1], nodes[:, 0]) - self._last))
+            first = first + self.hysteresis * turn
+        return nodes[int(np.argmin(first))]
+
+
+_RING = np.stack([np.cos(np.arange(8) * math.pi / 4), np.sin(np.arange(8) * math.pi / 4)], axis=1)
+
+
+def _dijkstra(w: np.ndarray, source: int) -> np.ndarray:
+    """Shortest distances from ``source`` over the dense weight matrix ``w`` (inf: no edge)."""
+    n = len(w)
+    dist = np.full(n, np.inf)
+    dist[source] = 0.0
+    done = np.zeros(n, dtype=bool)
+    for _ in range(n):
+        u = int(np.argmin(np.where(done, np.inf, dist)))
+        if done[u] or not np.isfinite(dist[u]):
+            break
+        done[u] = True
+        np.minimum(dist, dist[u] + w[u], out=dist)
+    return dist
