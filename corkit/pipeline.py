@@ -289,6 +289,9 @@ class CommandTable:
         recorded = entry.get("fingerprint")
         return recorded is not None and recorded == self.fingerprint(stage, opts, entry.get("output"))
 
+    def artefact(self, stage: Stage) -> Artefact | None:
+        return self.artefacts.get(stage.command)
+
     def fingerprint(self, stage: Stage, opts: dict[str, Any], out: str | None) -> str | None:
         art = self.artefacts.get(stage.command)
         if out is None or art is None:
@@ -306,6 +309,10 @@ class Artefact:
 
     output: Callable[[dict[str, Any], list[Any]], str | None]
     fingerprint: Callable[[dict[str, Any], str], str | None] = lambda opts, out: fingerprint(out)
+    # the directory the command creates (and refuses to overwrite): moved aside before a rerun
+    creates: Callable[[dict[str, Any]], str | None] = lambda opts: None
+    # argv that continues an interrupted attempt from what it left, or None to start over
+    resume: Callable[[dict[str, Any]], list[str] | None] = lambda opts: None
 
 
 def _dataset_ref(opts: dict[str, Any], args: list[Any]) -> str:
@@ -338,6 +345,14 @@ def _run_hash(opts: dict[str, Any], run: str) -> str | None:
     return None if None in parts else hashlib.sha256("".join(parts).encode()).hexdigest()
 
 
+def _train_resume(opts: dict[str, Any]) -> list[str] | None:
+    run = Path(str(opts.get("out", "")))
+    if not opts.get("out") or not any(run.glob("checkpoints/*")):
+        return None
+    argv = ["train", "--resume", str(run)]
+    return argv + (["--steps", str(opts["steps"])] if "steps" in opts else [])
+
+
 def _eval_output(opts: dict[str, Any], args: list[Any]) -> str | None:
     if opts.get("json"):
         return str(opts["json"])
@@ -347,9 +362,10 @@ def _eval_output(opts: dict[str, Any], args: list[Any]) -> str | None:
 # What each corkit command leaves behind, so that downstream stages can read it.
 CORKIT_OUTPUTS: dict[str, Artefact] = {
     "collect": Artefact(_dataset_ref, _dataset_hash),
-    "store build": Artefact(lambda o, a: str(o["out"]), _store_hash),
+    "store build": Artefact(lambda o, a: str(o["out"]), _store_hash, creates=lambda o: o.get("out")),
     "fit": Artefact(lambda o, a: str(o["store"])),
-    "train": Artefact(lambda o, a: str(o.get("out") or o.get("resume")), _run_hash),
+    "train": Artefact(lambda o, a: str(o.get("out") or o.get("resume")), _run_hash,
+                      creates=lambda o: o.get("out"), resume=_train_resume),
     "eval": Artefact(_eval_output),
     "report": Artefact(lambda o, a: str(o.get("out", "report"))),
 }
@@ -412,6 +428,14 @@ def _resolve(value: Any, outputs: dict[str, str | None], stage: str) -> Any:
                               "run the pipeline without --only first")
         return out
     return value
+
+
+def _move_aside(root: Path, stage: str, path: Path) -> Path:
+    """Keep a stale output (never delete what a user may want) under ROOT/.pipeline/replaced/."""
+    dest = root / ".pipeline" / "replaced" / f"{stage}-{time.strftime('%Y%m%d-%H%M%S')}-{path.name}"
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(path, dest)
+    return dest
 
 
 def stage_key(stage: Stage, opts: dict[str, Any], args: list[Any], upstream_prints: dict[str, Any]) -> str:
@@ -491,10 +515,17 @@ def _execute(pipe, *, only, start, force, commands, dry=False, on_update=None) -
             prints[name] = f"pending:{key}"
             continue
         res.status = "running"
-        notify()
-        state.forget(name)  # a stage that is re-running has no valid output until it finishes
-        t0 = time.perf_counter()
         argv = table.argv(st, opts, args)
+        art = table.artefact(st)
+        resumed = art.resume(opts) if art and prev and prev.get("started") == key else None
+        if resumed:
+            argv, res.message = resumed, "resuming the interrupted attempt"
+        elif art and art.creates(opts) and Path(str(art.creates(opts))).exists():
+            res.message = f"earlier output moved to {_move_aside(pipe.root, name, Path(str(art.creates(opts))))}"
+        notify()
+        # until it finishes, a re-running stage has no valid output, only a started attempt
+        state.record(name, {"started": key})
+        t0 = time.perf_counter()
         try:
             code = table.run(argv)
         except CorkitError:
@@ -506,7 +537,7 @@ def _execute(pipe, *, only, start, force, commands, dry=False, on_update=None) -
             raise CorkitError(f"stage '{name}' failed: {res.message}; fix it and rerun — "
                               "finished stages stay cached", exit_code=1)
         out = table.output(st, opts, args)
-        res.status, res.output, res.message = "done", out, ""
+        res.status, res.output = "done", out
         outputs[name], prints[name] = out, table.fingerprint(st, opts, out)
         state.record(name, {"key": key, "output": out, "fingerprint": prints[name],
                             "command": shlex.join(argv), "seconds": round(res.seconds, 3),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -29,6 +30,21 @@ def _fake_app() -> typer.Typer:
             raise typer.Exit(3)
         out.write_text(str(int(a.read_text()) + int(b.read_text())))
 
+    @app.command("longjob")
+    def longjob(out: Path = typer.Option(None), resume: Path = typer.Option(None),
+                steps: int = typer.Option(4)):
+        run = resume or out
+        crash_at = int(os.environ.get("LONGJOB_CRASH_AT", -1))
+        if out is not None and out.exists():
+            raise typer.Exit(2)  # like `corkit train`: refuses to overwrite a run
+        (run / "checkpoints").mkdir(parents=True, exist_ok=True)
+        done = int((run / "checkpoints/ck").read_text()) if resume else 0
+        CALLS.append(f"longjob from {done}")
+        for i in range(done, steps):
+            if i == crash_at:
+                raise RuntimeError("killed")
+            (run / "checkpoints/ck").write_text(str(i + 1))
+
     grp = typer.Typer()
 
     @grp.command("show")
@@ -41,7 +57,9 @@ def _fake_app() -> typer.Typer:
 
 def _table() -> pl.CommandTable:
     out = pl.Artefact(lambda o, a: str(o["out"]))
-    return pl.CommandTable(_fake_app(), {"make": out, "add": out})
+    job = pl.Artefact(lambda o, a: str(o["out"]), creates=lambda o: o["out"],
+                      resume=lambda o: ["longjob", "--resume", o["out"], "--steps", str(o["steps"])])
+    return pl.CommandTable(_fake_app(), {"make": out, "add": out, "longjob": job})
 
 
 PIPE = """
@@ -135,7 +153,8 @@ def test_failed_stage_then_resume(pipe_file, tmp_path):
     with pytest.raises(CorkitError, match="stage 'sum' failed"):
         pl.run(pl.load(pipe_file, commands=t), commands=t)
     state = pl.State(tmp_path / "out")
-    assert set(state.stages) == {"x", "y"}  # finished stages recorded, the failed one not
+    finished = {n for n, e in state.stages.items() if "key" in e}
+    assert finished == {"x", "y"} and "started" in state.stages["sum"]  # the failed one only started
     pipe_file.write_text(pipe_file.read_text().replace("fail = true", "fail = false"))
     CALLS.clear()
     res = pl.run(pl.load(pipe_file, commands=t), commands=t)
@@ -217,3 +236,44 @@ def test_fingerprint_tracks_content(tmp_path):
     (d / "sub/a.bin").write_bytes(b"abd")
     assert pl.fingerprint(str(d)) != f1
     assert pl.fingerprint(str(tmp_path / "missing")) is None
+
+
+JOB = """
+[pipeline]
+root = "{root}"
+[stages.job]
+command = "longjob"
+out = "${{root}}/run"
+steps = {steps}
+"""
+
+
+def test_interrupted_stage_resumes_from_what_it_left(tmp_path, monkeypatch):
+    CALLS.clear()
+    f = tmp_path / "job.toml"
+    f.write_text(JOB.format(root=tmp_path, steps=4))
+    t = _table()
+    monkeypatch.setenv("LONGJOB_CRASH_AT", "2")  # like a kill in the middle of `corkit train`
+    with pytest.raises(RuntimeError, match="killed"):
+        pl.run(pl.load(f, commands=t), commands=t)
+    assert (tmp_path / "run/checkpoints/ck").read_text() == "2"
+    monkeypatch.delenv("LONGJOB_CRASH_AT")
+    res = pl.run(pl.load(f, commands=t), commands=t)  # same file: same key
+    assert res[0].status == "done" and "resuming" in res[0].message
+    assert CALLS == ["longjob from 0", "longjob from 2"]
+    assert (tmp_path / "run/checkpoints/ck").read_text() == "4"
+    assert pl.run(pl.load(f, commands=t), commands=t)[0].status == "cached"
+
+
+def test_changed_stage_moves_the_old_output_aside(tmp_path):
+    CALLS.clear()
+    f = tmp_path / "job.toml"
+    f.write_text(JOB.format(root=tmp_path, steps=4))
+    t = _table()
+    pl.run(pl.load(f, commands=t), commands=t)
+    f.write_text(JOB.format(root=tmp_path, steps=3))
+    res = pl.run(pl.load(f, commands=t), commands=t)
+    assert res[0].status == "done" and "moved to" in res[0].message
+    kept = list((tmp_path / ".pipeline/replaced").iterdir())
+    assert len(kept) == 1 and (kept[0] / "checkpoints/ck").read_text() == "4"  # nothing lost
+    assert (tmp_path / "run/checkpoints/ck").read_text() == "3"

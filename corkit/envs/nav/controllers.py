@@ -192,7 +192,7 @@ class CautiousController:
             i = int(np.argmin(dist - radii))
             if dist[i] < 0.8 * radii[i]:
                 return -pts[i] / max(dist[i], 1e-6)
-        ring = radii[:, None, None] * 1.08 * _RING[None]  # (obstacles, 8, 2)
+        ring = radii[:, None, None] * 1.1 * _RING[None]  # (obstacles, 8, 2); 1.1 > 1/cos(π/8): chords clear
         nodes = np.concatenate([np.zeros((1, 2)), goal_xy[None], (pts[:, None, :] + ring).reshape(-1, 2)])
         # nodes inside a disc are useless (the robot's own node excepted)
         gaps = np.hypot(nodes[:, None, 0] - pts[:, 0], nodes[:, None, 1] - pts[:, 1]) - radii
