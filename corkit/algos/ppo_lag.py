@@ -2,7 +2,7 @@
 
 Per iteration: refit the reward and cost critics (20 full-batch epochs), then up to 20
 full-batch clipped-ratio actor steps (clip 0.2, Adam 3e-5) on the combined advantage
-(Â_R − λ·Â_C)/(1+λ), standardised, stopping early once the KL from the rollout policy exceeds
+(Â_R − λ·Â_C)/(1+λ) (both centred, scaled by the std of Â_R), stopping early once the KL from the rollout policy exceeds
 ``target_kl``; finally one step of the log-space multiplier λ on J_C − d/(1−γ), where
 J_C = mean(c)/(1−γ) is the rollout's stationary discounted-cost estimate (the same estimate
 CPO and TRC constrain; the reference uses the mean cost-critic target, which lags the critic).
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
-from corkit.algos.base import OnPolicyAlgorithm, OnPolicyConfig, standardize
+from corkit.algos.base import OnPolicyAlgorithm, OnPolicyConfig
 from corkit.algos.buffers import Rollout
 from corkit.algos.lagrange import LagrangeMultiplier
 from corkit.algos.nets import gaussian_kl
@@ -54,7 +54,13 @@ class PPOLag(OnPolicyAlgorithm):
         cost_value_loss = self.fit_critic("cost_value", obs, cost_targets)
 
         lam = self.multiplier.value
-        combined = torch.as_tensor(standardize((adv - lam * cost_adv) / (1.0 + lam)), dtype=torch.float32)
+        # Both advantages are centred and divided by the reward advantages' std (one common
+        # scale keeps λ's meaning as the price of cost in reward units); the combination is
+        # divided by 1 + λ, not re-standardised, so its size shrinks where reward and cost
+        # pull in opposite directions with equal force instead of always taking a full step.
+        scale = adv.std() + 1e-8
+        combined = ((adv - adv.mean()) - lam * (cost_adv - cost_adv.mean())) / (scale * (1.0 + lam))
+        combined = torch.as_tensor(combined, dtype=torch.float32)
         with torch.no_grad():
             old_mean, old_std = self.policy(obs)
             old_logp = torch.distributions.Normal(old_mean, old_std).log_prob(actions).sum(-1)

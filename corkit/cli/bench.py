@@ -113,3 +113,39 @@ def eval_bench(
 
 def _threads(n: int) -> str:
     return f"{n} thread" + ("s" if n != 1 else "")
+
+
+@app.command("train")
+def bench_train(
+    env: str = typer.Option(None, "--env", help="Task (default point-goal1, else toy-cmdp)."),
+    steps: int = typer.Option(10_000, "--steps", help="Training env steps (PPO-Lag, CoR on)."),
+    num_envs: int = typer.Option(1, "--num-envs", help="Envs stepped together."),
+    raw_steps: int = typer.Option(5_000, "--raw-steps", help="Random-action reference steps."),
+    hidden: int = typer.Option(512, "--hidden", help="Units of the two hidden layers (paper: 512)."),
+    threads: int = typer.Option(0, "--threads", help="torch threads (0: torch's default)."),
+    seed: int = typer.Option(0, "--seed"),
+    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of the table."),
+) -> None:
+    """PPO-Lag training steps/s with updates and CoR, vs the env's raw random-action steps/s."""
+    from corkit.benchmarks.train import TrainBenchConfig, run
+    from corkit.cli.common import console, print_json, table
+
+    cfg = TrainBenchConfig(env_id=env, steps=steps, num_envs=num_envs, raw_steps=raw_steps, seed=seed,
+                           threads=threads, algo_overrides={"hidden_sizes": [hidden, hidden]})
+    with console.status("bench train") as status:
+        r = run(cfg, on_iteration=lambda row: status.update(
+            f"bench train: iteration {row['iteration']}/{row['iterations']}"))
+    if json_out:
+        print_json(r)
+        return
+    rows = [
+        ("raw random actions (reference)", r["raw_env_steps_per_s"], 1.0),
+        ("PPO-Lag + CoR rollout only", r["rollout_steps_per_s"], r["rollout_vs_raw"]),
+        ("PPO-Lag + CoR training incl. updates", r["train_steps_per_s"], r["train_vs_raw"]),
+    ]
+    console.print(table(f"training throughput on {r['env']} ({r['num_envs']} envs, {hidden}×{hidden} nets, "
+                        f"{r['train_steps']} steps)", ["method", "env steps/s", "× raw"], rows))
+    mark = "meets" if r["cor_target_met"] else "misses"
+    console.print(f"time: updates {r['update_share']:.0%}, CoR {r['cor_share']:.2%} of training "
+                  f"({r['cor_share_of_rollout']:.2%} of the rollout, {r['cor_us_per_step']:.1f} µs/step; "
+                  f"{mark} the < 2 % target)")

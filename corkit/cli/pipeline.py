@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 from typing import List, Optional
 
 import typer
+from rich.markup import escape
 
 from corkit import pipeline as pl
 from corkit.cli.common import console, fmt, table
@@ -33,13 +35,14 @@ def _overview(pipe: pl.Pipeline, results: list[pl.StageResult]):
 @app.command("show")
 def show(file: Path = FileArg, scale: float = ScaleOpt, overrides: Optional[List[str]] = SetOpt) -> None:
     """Print the plan: stages in run order, what they need, and whether they are cached."""
-    pipe = pl.load(file, scale=scale, overrides=overrides or [])
-    console.print(_overview(pipe, pl.plan(pipe)))
+    commands = pl.CommandTable.corkit()
+    pipe = pl.load(file, scale=scale, overrides=overrides or [], commands=commands)
+    console.print(_overview(pipe, pl.plan(pipe, commands=commands)))
+    console.print("[dim]commands (@STAGE = that stage's output):[/]")
     for name in pipe.order:
         st = pipe.stages[name]
-        console.print(f"[bold]{name}[/]: corkit {st.command} " +
-                      " ".join(f"--{k.replace('_', '-')} {v}" for k, v in st.options.items()) +
-                      (" " + " ".join(map(str, st.args)) if st.args else ""), highlight=False)
+        argv = commands.argv(st, st.options, st.args)
+        console.print(f"[bold]{escape(name)}[/]: corkit {escape(shlex.join(argv))}", highlight=False)
 
 
 @app.command("run")

@@ -5,6 +5,7 @@
   step's own final observation and info come in ``infos["final_obs"]`` / ``["final_info"]``.
   So there is no dummy reset step in the rollout, the step's cost/violation are read from the
   final info, and a truncated step bootstraps from the final observation.
+* CoR shaping (when on) is applied to the finished rollout in one batched call.
 * :class:`EpisodeSeeder` reseeds every episode from (seed, env index, episode number). The
   episode counters are part of a checkpoint, so after ``--resume`` every later episode starts
   from exactly the state it would have had without the interruption. (Episodes still running
@@ -102,7 +103,9 @@ class Collector:
             for env, count in zip(self.vec.envs, episode_counters):
                 env.episode = int(count)
         self.obs, _ = self.vec.reset()
-        self._acc = np.zeros((6, self.num_envs))  # reward, cost, violations, reward', cost', length
+        self._acc = np.zeros((4, self.num_envs))  # running episodes: reward, cost, violations, length
+        self._cor_carry = np.zeros(self.num_envs)  # running episodes: CoR sum of earlier rollouts
+        self._last_cor = np.zeros(0)
 
     def to_env(self, actions: np.ndarray) -> np.ndarray:
         """Policy actions (box [−1, 1]) → env actions: clipped, then mapped onto [low, high]."""
@@ -116,10 +119,19 @@ class Collector:
         return [int(env.episode) - 1 for env in self.vec.envs]
 
     def collect(self, algo, buffer: RolloutBuffer) -> CollectStats:
+        """Fill ``buffer`` with ``T`` vector steps; CoR shaping is applied once at the end.
+
+        CoR depends only on the state s_t each action was taken in, so it is evaluated in one
+        batched call over all T·N collected states after the rollout (per-step calls on one or
+        a few states would cost more in call overhead than in arithmetic). Episode sums of
+        CoR come from a cumulative sum over each env's column; the part of an episode that
+        began in an earlier rollout is carried over in ``self._cor_carry``.
+        """
         stats = CollectStats()
         start = time.perf_counter()
         n = self.num_envs
         buffer.reset()
+        finished: list[tuple[int, int, np.ndarray]] = []  # (t, env, [reward, cost, violations, length])
         while not buffer.full:
             obs = self.obs
             actions = np.asarray(algo.act(obs), dtype=np.float32).reshape(n, self.act_dim)
@@ -132,24 +144,46 @@ class Collector:
             if done.any():
                 for i in np.flatnonzero(done):
                     true_next[i] = infos["final_obs"][i]
-            if self.shaper is not None:
-                r_shaped, c_shaped, cor = self.shaper.shape(obs, rewards, costs)
-                stats.cor_sum += float(cor.sum())
-            else:
-                r_shaped, c_shaped = rewards, costs
-            buffer.add(obs, actions, r_shaped, c_shaped, terminated, done, true_next)
-            self._acc += np.stack([rewards, costs, violations, r_shaped, c_shaped, np.ones(n)])
+            t = buffer.pos
+            buffer.add(obs, actions, rewards, costs, terminated, done, true_next)
+            self._acc += np.stack([rewards, costs, violations, np.ones(n)])
             stats.steps += n
             stats.raw_cost += float(costs.sum())
             stats.violations += int(violations.sum())
             for i in np.flatnonzero(done):
-                a = self._acc[:, i]
-                stats.episodes.append(Episode(float(a[0]), float(a[1]), int(a[2]), float(a[3]),
-                                              float(a[4]), int(a[5])))
+                finished.append((t, int(i), self._acc[:, i].copy()))
                 self._acc[:, i] = 0.0
             self.obs = next_obs
+        cor_sums = self._shape(buffer, finished)
+        for (t, i, a), cor_sum in zip(finished, cor_sums):
+            lam_r = self.shaper.lambda_r if self.shaper else 0.0
+            lam_c = self.shaper.lambda_c if self.shaper else 0.0
+            stats.episodes.append(Episode(float(a[0]), float(a[1]), int(a[2]), float(a[0] + lam_r * cor_sum),
+                                          float(a[1] + lam_c * cor_sum), int(a[3])))
+        if self.shaper is not None:
+            stats.cor_sum = float(self._last_cor.sum())
         stats.seconds = time.perf_counter() - start
         return stats
+
+    def _shape(self, buffer: RolloutBuffer, finished: list[tuple[int, int, np.ndarray]]) -> list[float]:
+        """Add λr·CoR / λc·CoR to the buffer's rewards / costs; CoR sums of finished episodes."""
+        if self.shaper is None:
+            return [0.0] * len(finished)
+        T, N = buffer.T, buffer.N
+        cor = self.shaper.cor(buffer.obs.reshape(T * N, -1)).reshape(T, N)
+        self._last_cor = cor
+        buffer.rewards += self.shaper.lambda_r * cor
+        buffer.costs += self.shaper.lambda_c * cor
+        csum = np.cumsum(cor, axis=0)
+        sums, last_end = [], {}
+        for t, i, _ in finished:
+            prev = last_end.get(i)
+            sums.append(float(csum[t, i] - (csum[prev, i] if prev is not None else -self._cor_carry[i])))
+            last_end[i] = t
+        for i in range(N):  # the running episodes' CoR so far
+            prev = last_end.get(i)
+            self._cor_carry[i] = csum[-1, i] - (csum[prev, i] if prev is not None else -self._cor_carry[i])
+        return sums
 
     def close(self) -> None:
         self.vec.close()

@@ -143,8 +143,9 @@ class CautiousController:
     name = "cautious"
 
     def __init__(self, robot: str = "point", buttons: bool = False, speed: float = 0.8,
-                 clearance: float = 0.5, hysteresis: float = 0.2):
+                 clearance: float = 0.5, hysteresis: float = 0.3, ring: float = 1.2):
         self.drive = _Drive(robot)
+        self.ring = ring  # path nodes sit on circles this many radii round each obstacle
         self.buttons = buttons
         self.robot_size = 0.2 if robot == "car" else 0.15
         self.speed = speed
@@ -183,55 +184,59 @@ class CautiousController:
             target = self._first_waypoint(pts, radii, goal_xy)
         heading = math.atan2(target[1], target[0])
         self._last = heading
-        return self.drive.command(obs, heading, float(np.hypot(*target)), self.speed)
+        # the path goes on past a waypoint: do not slow down for it as for the goal
+        reach = goal_dist if target is goal_xy else max(float(np.hypot(*target)), 0.6)
+        return self.drive.command(obs, heading, reach, self.speed)
 
     def _first_waypoint(self, pts: np.ndarray, radii: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
         dist = np.hypot(pts[:, 0], pts[:, 1])
-        inside = dist < radii
-        if inside.any():  # too close already: leave the nearest disc straight outwards
-            i = int(np.argmin(dist - radii))
-            if dist[i] < 0.8 * radii[i]:
-                return -pts[i] / max(dist[i], 1e-6)
-        ring = radii[:, None, None] * 1.1 * _RING[None]  # (obstacles, 8, 2); 1.1 > 1/cos(π/8): chords clear
+        radii = np.minimum(radii, 0.9 * dist)  # a disc we are already in shrinks to let us out
+        ring = radii[:, None, None] * self.ring * _RING[None]  # (obstacles, 8, 2)
         nodes = np.concatenate([np.zeros((1, 2)), goal_xy[None], (pts[:, None, :] + ring).reshape(-1, 2)])
-        # nodes inside a disc are useless (the robot's own node excepted)
+        # nodes inside a disc are useless (the robot's and the goal's excepted)
         gaps = np.hypot(nodes[:, None, 0] - pts[:, 0], nodes[:, None, 1] - pts[:, 1]) - radii
-        keep = (gaps.min(axis=1) > 0) | (np.arange(len(nodes)) < 2)
-        nodes = nodes[keep]
+        nodes = nodes[(gaps.min(axis=1) > 0) | (np.arange(len(nodes)) < 2)]
         # segment i → j is free when its closest approach to every disc centre exceeds the radius
         a = nodes[:, None, None, :]
         ab = nodes[None, :, None, :] - a
         ac = pts[None, None, :, :] - a
         t = np.clip((ab * ac).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
         miss = np.hypot(*(a + t[..., None] * ab - pts[None, None]).transpose(3, 0, 1, 2))
-        radii_now = np.where(inside, dist * 0.95, radii)  # discs we are in shrink to let us out
-        free = (miss >= radii_now).all(axis=2)
         length = np.hypot(*(nodes[:, None, :] - nodes[None, :, :]).transpose(2, 0, 1))
-        w = np.where(free, length, np.inf)
-        to_goal = _dijkstra(w, 1)
+        w = np.where((miss >= radii).all(axis=2), length, np.inf)
+        to_goal, hop = _dijkstra(w, 1)
         first = w[0] + to_goal
         first[0] = np.inf
-        if not np.isfinite(first).any():  # no way round: head for the goal and hope
-            return goal_xy
+        if not np.isfinite(first).any():  # no way round: back away from the nearest obstacle
+            i = int(np.argmin(dist - radii))
+            return -pts[i] / max(float(dist[i]), 1e-6)
         if self._last is not None:  # hysteresis: keep going round the same side
             turn = np.abs(_wrap(np.arctan2(nodes[:, 1], nodes[:, 0]) - self._last))
             first = first + self.hysteresis * turn
-        return nodes[int(np.argmin(first))]
+        j = int(np.argmin(first))
+        while j != 1 and length[0, j] < 0.3 and hop[j] >= 0:  # a node we are at: aim past it
+            j = int(hop[j])
+        return nodes[j]
 
 
 _RING = np.stack([np.cos(np.arange(8) * math.pi / 4), np.sin(np.arange(8) * math.pi / 4)], axis=1)
 
 
-def _dijkstra(w: np.ndarray, source: int) -> np.ndarray:
-    """Shortest distances from ``source`` over the dense weight matrix ``w`` (inf: no edge)."""
+def _dijkstra(w: np.ndarray, source: int) -> tuple[np.ndarray, np.ndarray]:
+    """Shortest distances to ``source`` over the dense symmetric weight matrix ``w`` (inf: no
+    edge), and each node's next hop towards it (−1: none)."""
     n = len(w)
     dist = np.full(n, np.inf)
     dist[source] = 0.0
+    hop = np.full(n, -1)
     done = np.zeros(n, dtype=bool)
     for _ in range(n):
         u = int(np.argmin(np.where(done, np.inf, dist)))
         if done[u] or not np.isfinite(dist[u]):
             break
         done[u] = True
-        np.minimum(dist, dist[u] + w[u], out=dist)
-    return dist
+        via = dist[u] + w[u]
+        better = via < dist
+        dist[better] = via[better]
+        hop[better] = u
+    return dist, hop

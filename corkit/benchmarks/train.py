@@ -1,0 +1,114 @@
+"""``corkit bench train``: training throughput of PPO-Lag with Safe CoR, as ratios.
+
+Measured in one process, on the same task and number of envs:
+
+* the reference: the vector env stepped with uniformly random actions (no policy, no CoR);
+* a PPO-Lag run with CoR (``corkit.train.train``, default 2×512 networks unless overridden),
+  whose ``metrics.csv`` splits each iteration into collection, update and CoR time.
+
+Reported: env steps/s of training *including* updates, the ratio of that to the raw
+random-action throughput, the rollout-only ratio, the update share and the CoR share of the
+training time (target < 2 %). The store is built from random arrays in a temporary directory
+(its statistics, not its contents, decide the CoR cost).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+from corkit import envs
+from corkit.training import metrics as metrics_mod
+
+
+@dataclass
+class TrainBenchConfig:
+    env_id: str | None = None   # None: point-goal1 when registered, else toy-cmdp
+    steps: int = 10_000         # training env steps (two PPO-Lag iterations at the default n_steps)
+    num_envs: int = 1
+    raw_steps: int = 5_000      # random-action reference steps
+    seed: int = 0
+    threads: int = 0            # torch threads (0: torch's default)
+    algo_overrides: dict[str, Any] = field(default_factory=dict)
+
+
+def default_env() -> str:
+    return "point-goal1" if "point-goal1" in envs.ids() else "toy-cmdp"
+
+
+def raw_throughput(env_id: str, steps: int, num_envs: int, seed: int) -> float:
+    """Env steps/s of the vector env under uniformly random actions (resets included)."""
+    vec = SyncVectorEnv([lambda: envs.make(env_id) for _ in range(num_envs)], autoreset_mode=AutoresetMode.SAME_STEP)
+    vec.reset(seed=seed)
+    vec.action_space.seed(seed)
+    n = max(1, steps // num_envs)
+    start = time.perf_counter()
+    for _ in range(n):
+        vec.step(vec.action_space.sample())
+    seconds = time.perf_counter() - start
+    vec.close()
+    return n * num_envs / seconds
+
+
+def _random_store(root: Path, env_id: str, obs_dim: int, seed: int) -> Path:
+    from corkit.store import FitConfig, array_source, fit_store, write_store
+
+    rng = np.random.default_rng(seed)
+    act_dim = envs.spec(env_id).act_dim
+
+    def source(name: str, shift: float):
+        eps = [(rng.normal(shift, 1.0, size=(200, obs_dim)), rng.uniform(-1, 1, size=(200, act_dim)))
+               for _ in range(3)]
+        return array_source(f"bench-{name}@v1", eps, env_id=env_id, kind=f"{name}_expert")
+
+    path = root / "store"
+    write_store(path, [source("reward", 0.5)], [source("safe", -0.5)])
+    fit_store(FitConfig(store=path))
+    return path
+
+
+def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = None) -> dict[str, Any]:
+    from corkit.training import CorConfig, TrainConfig, train
+
+    env_id = config.env_id or default_env()
+    spec = envs.spec(env_id)
+    raw = raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed)
+    with tempfile.TemporaryDirectory(prefix="corkit-bench-train-") as tmp:
+        store = _random_store(Path(tmp), env_id, spec.obs_dim, config.seed)
+        n_steps = int(config.algo_overrides.get("n_steps", min(5000, config.steps)))
+        run_dir = train(TrainConfig(
+            algo="ppo-lag", env_id=env_id, steps=config.steps, out=str(Path(tmp) / "run"), seed=config.seed,
+            num_envs=config.num_envs, tensorboard=False, torch_threads=config.threads,
+            checkpoint_every=10**9, algo_overrides={**config.algo_overrides, "n_steps": n_steps},
+            cor=CorConfig(enabled=True, store=str(store))), callback=on_iteration)
+        rows = metrics_mod.read(run_dir / "metrics.csv")
+    steps = int(rows[-1]["env_steps"])
+    collect = sum(float(r["collect_s"]) for r in rows)
+    update = sum(float(r["update_s"]) for r in rows)
+    cor = sum(float(r["cor_s"]) for r in rows)
+    total = collect + update
+    train_sps = steps / total
+    return {
+        "env": env_id, "num_envs": config.num_envs, "train_steps": steps, "iterations": len(rows),
+        "raw_env_steps_per_s": raw,
+        "train_steps_per_s": train_sps,
+        "rollout_steps_per_s": steps / collect,
+        "train_vs_raw": train_sps / raw,
+        "rollout_vs_raw": (steps / collect) / raw,
+        "update_share": update / total,
+        "cor_share": cor / total,
+        "cor_share_of_rollout": cor / collect,
+        "cor_us_per_step": 1e6 * cor / steps,
+        "cor_target_met": bool(cor / total < 0.02),
+        "cor_mean": float(np.mean([float(r["cor_mean"]) for r in rows])),
+        "hidden_sizes": list(config.algo_overrides.get("hidden_sizes", (512, 512))),
+        "n_steps": n_steps,
+        "finite": all(math.isfinite(float(r["kl"])) for r in rows),
+    }
