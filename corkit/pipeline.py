@@ -55,7 +55,7 @@ from corkit.errors import CorkitError
 
 STATE_FILE = ".pipeline/state.json"
 _VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_-]*)\}")
-_RESERVED = {"command", "needs", "args"}
+_RESERVED = {"command", "needs", "args", "matrix"}
 
 
 @dataclass
@@ -112,12 +112,13 @@ def load(path: str | Path, *, scale: float = 1.0, overrides: Iterable[str] = (),
         raise CorkitError(f"{path}: unknown table(s) {sorted(unknown_top)}; expected pipeline, vars, stages")
 
     stages: dict[str, Stage] = {}
-    for sname, body in raw_stages.items():
+    for sname, combo, body in _expand_matrices(raw_stages, path):
         if not isinstance(body, dict) or "command" not in body:
             raise CorkitError(f"{path}: stage '{sname}' needs a 'command' (e.g. command = \"collect\")")
-        opts = {k: _substitute(v, variables, f"stage '{sname}' option '{k}'")
+        local = {**variables, **{k: str(v) for k, v in combo.items()}}
+        opts = {k: _substitute(v, local, f"stage '{sname}' option '{k}'")
                 for k, v in body.items() if k not in _RESERVED}
-        args = [_substitute(v, variables, f"stage '{sname}' args") for v in _as_list(body.get("args", []))]
+        args = [_substitute(v, local, f"stage '{sname}' args") for v in _as_list(body.get("args", []))]
         stages[sname] = Stage(sname, str(body["command"]), opts, args, list(_as_list(body.get("needs", []))))
 
     _apply_scale(stages, float(scale), [str(k) for k in head.get("scale", [])])
@@ -133,6 +134,58 @@ def load(path: str | Path, *, scale: float = 1.0, overrides: Iterable[str] = (),
     for st in stages.values():
         table.validate(st)
     return Pipeline(name, path, Path(variables["root"]), stages, order)
+
+
+def _expand_matrices(raw: dict[str, Any], path: Path) -> list[tuple[str, dict[str, Any], dict[str, Any]]]:
+    """Expand ``matrix = {seed = [0, 1]}`` stages into ``NAME[seed=0]``, ``NAME[seed=1]``.
+
+    Matrix values become ``${seed}`` variables of that expansion. A reference ``@NAME`` to a
+    matrix stage (in options, args or needs) means the expansion with the same values of the
+    matrix keys both stages share, or the list of all expansions when they share none.
+    """
+    import itertools
+
+    combos: dict[str, list[tuple[str, dict[str, Any]]]] = {}
+    for sname, body in raw.items():
+        matrix = body.get("matrix") if isinstance(body, dict) else None
+        if matrix is None:
+            combos[sname] = [(sname, {})]
+            continue
+        if not isinstance(matrix, dict) or not matrix or not all(isinstance(v, list) and v for v in matrix.values()):
+            raise CorkitError(f"{path}: stage '{sname}': matrix must map names to non-empty lists, "
+                              "e.g. matrix = {seed = [0, 1, 2]}")
+        keys = list(matrix)
+        combos[sname] = [(f"{sname}[{','.join(f'{k}={v}' for k, v in zip(keys, values))}]", dict(zip(keys, values)))
+                         for values in itertools.product(*matrix.values())]
+
+    def pick(ref: str, combo: dict[str, Any]) -> Any:
+        target = ref[1:]
+        if target not in combos or combos[target] == [(target, {})]:
+            return ref
+        shared = [k for k in combo if k in combos[target][0][1]]
+        hits = [f"@{n}" for n, c in combos[target] if all(c[k] == combo[k] for k in shared)]
+        return hits[0] if shared and len(hits) == 1 else hits
+
+    def rewrite(value: Any, combo: dict[str, Any]) -> Any:
+        if isinstance(value, list):
+            out: list = []
+            for v in value:
+                r = rewrite(v, combo)
+                out.extend(r if isinstance(r, list) and not isinstance(v, list) else [r])
+            return out
+        return pick(value, combo) if isinstance(value, str) and value.startswith("@") else value
+
+    expanded = []
+    for sname, body in raw.items():
+        for name, combo in combos[sname]:
+            if not isinstance(body, dict):
+                expanded.append((name, combo, body))
+                continue
+            new = {k: rewrite(v, combo) for k, v in body.items() if k != "matrix"}
+            if "needs" in new:
+                new["needs"] = [n[1:] for n in rewrite([f"@{x}" for x in _as_list(body["needs"])], combo)]
+            expanded.append((name, combo, new))
+    return expanded
 
 
 def _as_list(v: Any) -> list:

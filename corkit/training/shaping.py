@@ -1,7 +1,7 @@
 """Safe CoR reward/cost shaping during training.
 
-For every collected state s_t (the observation the action was taken in, raw, batched over
-the vector envs) the store gives CoR(s_t) ∈ (0, 1) and the trainer shapes
+For every collected state s_t (the observation the action was taken in, raw; one batched call
+over the whole rollout) the store gives CoR(s_t) ∈ (0, 1) and the trainer shapes
 
     r' = r + λr·CoR(s_t)    (modes ``both`` and ``reward``)
     c' = c + λc·CoR(s_t)    (modes ``both`` and ``cost``)
@@ -59,12 +59,6 @@ class CorShaper:
         if values.shape != (states.shape[0],):
             raise CorkitError(f"store returned CoR of shape {values.shape} for {states.shape[0]} states")
         return values
-
-    def shape(self, states: np.ndarray, rewards: np.ndarray, costs: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(shaped rewards, shaped costs, CoR values) for one batch of states."""
-        cor = self.cor(states)
-        return rewards + self.lambda_r * cor, costs + self.lambda_c * cor, cor
 
 
 def open_shaper(store_path: str | None, obs_dim: int, env_id: str, mode: str, lambda_r: float,

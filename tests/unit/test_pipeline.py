@@ -277,3 +277,49 @@ def test_changed_stage_moves_the_old_output_aside(tmp_path):
     kept = list((tmp_path / ".pipeline/replaced").iterdir())
     assert len(kept) == 1 and (kept[0] / "checkpoints/ck").read_text() == "4"  # nothing lost
     assert (tmp_path / "run/checkpoints/ck").read_text() == "3"
+
+
+MATRIX = """
+[pipeline]
+root = "{root}"
+
+[stages.x]
+command = "make"
+out = "${{root}}/x${{seed}}.txt"
+value = "${{seed}}"
+matrix = {{ seed = [1, 2, 3] }}
+
+[stages.y]
+command = "make"
+out = "${{root}}/y.txt"
+value = 10
+
+[stages.sum]
+command = "add"
+a = "@x"
+b = "@y"
+out = "${{root}}/sum${{seed}}.txt"
+matrix = {{ seed = [1, 2, 3] }}
+
+[stages.show]
+command = "report show"
+args = ["@sum"]
+needs = ["x"]
+"""
+
+
+def test_matrix_stages_pair_by_shared_keys_and_fan_in(tmp_path):
+    f = tmp_path / "m.toml"
+    f.write_text(MATRIX.format(root=tmp_path))
+    t = _table()
+    p = pl.load(f, commands=t)
+    assert [n for n in p.order if n.startswith("x")] == ["x[seed=1]", "x[seed=2]", "x[seed=3]"]
+    assert p.stages["sum[seed=2]"].options["a"] == "@x[seed=2]"  # paired by the shared key
+    assert p.stages["show"].args == ["@sum[seed=1]", "@sum[seed=2]", "@sum[seed=3]"]  # fan-in
+    assert set(p.stages["show"].needs) == {"x[seed=1]", "x[seed=2]", "x[seed=3]",
+                                           "sum[seed=1]", "sum[seed=2]", "sum[seed=3]"}
+    pl.run(p, commands=t)
+    assert [(tmp_path / f"sum{s}.txt").read_text() for s in (1, 2, 3)] == ["11", "12", "13"]
+    with pytest.raises(CorkitError, match="matrix must map names to non-empty lists"):
+        f.write_text(MATRIX.format(root=tmp_path).replace("seed = [1, 2, 3] }", "seed = [] }", 1))
+        pl.load(f, commands=t)

@@ -111,7 +111,18 @@ def test_cor_shapes_with_the_state_the_action_was_taken_in(tmp_path, fake_store,
         assert float(x["ep_reward_shaped"]) - float(x["ep_reward"]) == pytest.approx(dr * 24.5, abs=1e-4)
         assert float(x["ep_cost_shaped"]) - float(x["ep_cost"]) == pytest.approx(dc * 24.5, abs=1e-4)
         assert float(x["cor_mean"]) == pytest.approx(24.5 / 50, abs=1e-5)
-    assert set(fake_store.calls) == {2}  # one batched call per vector step, over both envs
+    assert fake_store.calls == [100] * 2  # one batched call per rollout (T·N = 50·2 states), 2 iterations
+
+
+def test_cor_sums_of_episodes_that_span_rollouts(tmp_path, fake_store):
+    # 30 steps per iteration, 50-step episodes: most episodes start in one rollout and end in another.
+    run = train(tiny(tmp_path, algo="ppo-lag", steps=330, num_envs=1, algo_overrides={"n_steps": 30},
+                     cor=CorConfig(enabled=True, store="stores/fake", lambda_r=0.1, lambda_c=0.01)))
+    r = [x for x in rows(run) if x["ep_reward"] != "nan"]
+    assert len(r) == 6  # episodes end in iterations 2, 4, 5, 7, 9, 10
+    for x in r:
+        assert float(x["ep_reward_shaped"]) - float(x["ep_reward"]) == pytest.approx(0.1 * 24.5, abs=1e-4)
+        assert float(x["ep_cost_shaped"]) - float(x["ep_cost"]) == pytest.approx(0.01 * 24.5, abs=1e-4)
 
 
 @pytest.mark.parametrize("algo", ["trpo", "trc", "cpo", "ppo-lag"])

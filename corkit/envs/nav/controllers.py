@@ -170,9 +170,8 @@ class CautiousController:
             pts.append(btn)
             radii.append(np.full(len(btn), 0.1 + self.robot_size + 0.15))
         pts, radii = np.concatenate(pts), np.concatenate(radii)
-        # the goal counts as reached 0.3 from its centre (buttons: on contact)
-        reach = 0.2 if self.buttons else 0.25
-        radii = np.minimum(radii, np.hypot(*(pts - goal_xy).T) + reach - 0.05)
+        # a disc never swallows the goal, so that a goal next to a hazard stays reachable
+        radii = np.minimum(radii, np.hypot(*(pts - goal_xy).T) - 0.02)
         return pts, radii
 
     def act(self, obs: np.ndarray) -> np.ndarray:
