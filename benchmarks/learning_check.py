@@ -16,6 +16,10 @@ Pipeline, all through corkit's Python API:
     python benchmarks/learning_check.py --steps 1000000 --seeds 0 1 2 --out runs/learning-check
     python benchmarks/learning_check.py --env toy-cmdp --steps 2000 --seeds 0 --tiny   # smoke test
 
+On two CPU cores the paper's networks (2×512) train at ≈ 200 env steps/s (PPO-Lag) and ≈ 50
+(TRC, 3 critics × 80 full-batch epochs); ``--set value_minibatch=1000 --set value_epochs=20``
+trades critic accuracy for speed.
+
 Runs already finished in ``--out`` are reused (delete them to retrain); an interrupted one is
 resumed.
 """
@@ -23,17 +27,19 @@ resumed.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from corkit import envs
+from corkit import algos, envs
 from corkit.evaluate import evaluate_policy
 from corkit.train import CorConfig, TrainConfig, load_policy, resume, train
 from corkit.training import checkpoint as ckpt
 from corkit.training import metrics as metrics_mod
+from corkit.training.config import parse_overrides
 
 BASE = ("trpo", "trc", "cpo", "ppo-lag")
 WITH_COR = ("ppo-lag", "trc")
@@ -46,6 +52,8 @@ def run_one(args, algo: str, seed: int, store: str | None) -> Path:
     over = dict(TINY) if args.tiny else {}
     if args.n_steps:
         over["n_steps"] = args.n_steps
+    known = {f.name for f in dataclasses.fields(algos.get(algo).Config)}
+    over.update({k: v for k, v in parse_overrides(args.set).items() if k in known})
     config = TrainConfig(algo=algo, env_id=args.env, steps=args.steps, out=str(out), seed=seed,
                          num_envs=args.num_envs, tensorboard=False, torch_threads=args.threads,
                          checkpoint_every=args.checkpoint_every, algo_overrides=over,
@@ -117,6 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--num-envs", type=int, default=1)
     p.add_argument("--n-steps", type=int, default=0, help="override every algorithm's n_steps")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="hyperparameter override for every algorithm that has KEY (repeatable)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--checkpoint-every", type=int, default=10)
     p.add_argument("--demo-episodes", type=int, default=20)

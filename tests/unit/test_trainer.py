@@ -206,3 +206,27 @@ def test_load_policy_from_run_and_checkpoint(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(CorkitError, match="corrupt or not a corkit checkpoint"):
         load_policy(bad)
+
+
+def test_training_with_a_real_store_built_from_arrays(tmp_path):
+    from corkit import store as store_mod
+
+    rng = np.random.default_rng(0)
+
+    def source(name, centre):
+        eps = [(rng.normal(centre, 0.3, size=(50, 2)), rng.uniform(-1, 1, size=(50, 1))) for _ in range(2)]
+        return store_mod.array_source(f"{name}@v1", eps, env_id="toy-cmdp", kind=f"{name}_expert")
+
+    path = tmp_path / "store"
+    store_mod.write_store(path, [source("reward", 0.8)], [source("safe", -0.5)])
+    store_mod.fit_store(store_mod.FitConfig(store=path))
+    opened = store_mod.open(path)
+    run = train(tiny(tmp_path, algo="trc", steps=200, cor=CorConfig(enabled=True, store=str(path))))
+    cfg = tomllib.loads((run / "config.toml").read_text())
+    assert cfg["cor"]["content_hash"] == opened.content_hash
+    for x in rows(run):
+        d_r = float(x["ep_reward_shaped"]) - float(x["ep_reward"])
+        d_c = float(x["ep_cost_shaped"]) - float(x["ep_cost"])
+        assert d_r == pytest.approx(10 * d_c, rel=1e-6)  # λr / λc = 0.1 / 0.01
+        assert d_r / (0.1 * 50) == pytest.approx(float(x["cor_mean"]), rel=1e-5)  # every step in an episode
+        assert 0.0 < float(x["cor_mean"]) < 1.0

@@ -142,9 +142,12 @@ class CautiousController:
 
     name = "cautious"
 
-    def __init__(self, robot: str = "point", buttons: bool = False, speed: float = 0.8,
-                 clearance: float = 0.5, hysteresis: float = 0.3, ring: float = 1.2):
+    def __init__(self, robot: str = "point", buttons: bool = False, speed: float | None = None,
+                 clearance: float | None = None, hysteresis: float = 0.8, ring: float = 1.2):
         self.drive = _Drive(robot)
+        # the car pivots about its wheel axle, behind its centre: it needs more room
+        speed = (0.6 if robot == "car" else 0.8) if speed is None else speed
+        clearance = (0.6 if robot == "car" else 0.5) if clearance is None else clearance
         self.ring = ring  # path nodes sit on circles this many radii round each obstacle
         self.buttons = buttons
         self.robot_size = 0.2 if robot == "car" else 0.15

@@ -89,6 +89,8 @@ class NavEnv(gym.Env):
         self._hazard_geoms = np.array([gid(f"hazard{i}") for i in range(lay.hazards.count)], dtype=int)
         self._goal_geom = gid("goal") if not self._buttons_task else -1
         self._button_geoms = np.array([gid(f"button{i}") for i in range(n_buttons)], dtype=int)
+        self._button_bodies = np.array(
+            [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"button{i}") for i in range(n_buttons)], dtype=int)
         self._gremlin_mocaps = np.array(
             [m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"gremlin{i}")]
              for i in range(n_gremlins)], dtype=int)
@@ -147,7 +149,7 @@ class NavEnv(gym.Env):
         m.geom_pos[self._hazard_geoms, :2] = layout["hazards"]
         if self._buttons_task:
             self._buttons = [complex(px, py) for px, py in layout["buttons"].tolist()]
-            m.geom_pos[self._button_geoms, :2] = layout["buttons"]
+            m.body_pos[self._button_bodies, :2] = layout["buttons"]
             self._gremlin_base[:] = layout["gremlins"]
             rots = rng.uniform(0.0, 2.0 * math.pi, size=len(self._gremlin_mocaps))
             d.mocap_quat[self._gremlin_mocaps] = np.stack(

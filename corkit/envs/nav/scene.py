@@ -2,7 +2,8 @@
 
 The model is compiled once; a new layout only moves things. Hazards and the goal are
 visual geoms of the world body (``contype=0``: the robot passes through them, as in Safety
-Gym), moved by writing ``model.geom_pos``. Buttons are solid static spheres. Gremlins are
+Gym), moved by writing ``model.geom_pos``. Buttons are solid spheres on static bodies, moved
+by writing ``model.body_pos``. Gremlins are
 mocap boxes moved by writing ``data.mocap_pos``; they collide with the robot only.
 Sensors sit on the robot site in a fixed order: accelerometer (0:3), velocimeter (3:6),
 gyro (6:9).
@@ -35,9 +36,12 @@ def scene_xml(robot: Robot, hazards: int, goal: bool, buttons: int = 0, gremlins
             f'<geom name="goal" type="cylinder" size="{GOAL_SIZE} {GOAL_SIZE / 2}" '
             f'pos="0 0 {GOAL_SIZE / 2 + 0.01}" contype="0" conaffinity="0" group="0" rgba="0 1 0 0.25"/>'
         )
+    # Solid objects get a static body each: a body's collision mid-phase tree is built at
+    # compile time, so moving one of several geoms of one body would hide it from collisions.
     parts += [
-        f'<geom name="button{i}" type="sphere" size="{BUTTON_SIZE}" pos="0 0 {BUTTON_SIZE}" '
-        f'contype="1" conaffinity="1" condim="6" group="1" rgba="1 0.5 0 1"/>'
+        f'<body name="button{i}" pos="0 0 {BUTTON_SIZE}">'
+        f'<geom name="button{i}" type="sphere" size="{BUTTON_SIZE}" '
+        f'contype="1" conaffinity="1" condim="6" group="1" rgba="1 0.5 0 1"/></body>'
         for i in range(buttons)
     ]
     parts += [
