@@ -29,18 +29,11 @@ from corkit import __version__
 from corkit.demos import format as fmt
 from corkit.demos.catalog import JOURNAL_PREFIX, TMP_PREFIX, Catalog, NameLock, format_ref
 from corkit.errors import CorkitError
+from corkit.hashing import sha256_file
 
 _EPISODE_META_KEY = b"corkit.episode"
 _ROW_GROUP_BYTES = 64 << 20  # big row groups read fastest; bounded so commits stay memory-bounded
 _DATA_FILE = re.compile(r"^data/chunk-(\d+)/file-(\d+)\.parquet$")
-
-
-def sha256_file(path: Path, bufsize: int = 1 << 20) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(bufsize):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def content_hash(files: dict[str, dict[str, Any]]) -> str:

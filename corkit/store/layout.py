@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from corkit.errors import CorkitError
+from corkit.hashing import sha256_file  # noqa: F401  (used as layout.sha256_file too)
 
 STORE_FORMAT = "corkit-store/1"
 SETS = ("reward", "safe")
@@ -51,14 +52,6 @@ def matrix_file(set_name: str, kind: str) -> str:
 
 def data_files() -> list[str]:
     return [matrix_file(s, k) for s in SETS for k in MATRIX_KINDS] + [EPISODES]
-
-
-def sha256_file(path: Path, bufsize: int = 1 << 22) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(bufsize):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def fingerprint_file(path: Path) -> str:

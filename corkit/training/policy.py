@@ -9,7 +9,6 @@ as during training). Callers compare
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 
@@ -18,16 +17,9 @@ import torch
 
 from corkit.algos.nets import GaussianPolicy, ObsNormalizer
 from corkit.errors import CorkitError
+from corkit.hashing import sha256_file
 from corkit.training import checkpoint as ckpt
 from corkit.training.collector import to_env_action
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _display(path: Path) -> str:
@@ -44,7 +36,7 @@ class LoadedPolicy:
         self.env_steps = int(data["trainer"]["env_steps"])
         self.checkpoint = Path(path)
         self.policy_id = f"{_display(run_dir if run_dir is not None else path)}@step{self.env_steps}"
-        self.content_hash = _sha256(path)
+        self.content_hash = sha256_file(path)
         self._net = GaussianPolicy(self.obs_dim, self.act_dim, tuple(meta["hidden_sizes"]), meta["activation"],
                                    meta["log_std_init"], meta["mean_activation"])
         self._norm = ObsNormalizer(self.obs_dim, enabled=bool(meta["normalize_obs"]))

@@ -149,15 +149,17 @@ class CautiousController:
         speed = (0.6 if robot == "car" else 0.8) if speed is None else speed
         clearance = (0.6 if robot == "car" else 0.5) if clearance is None else clearance
         self.ring = ring  # path nodes sit on circles this many radii round each obstacle
+        self.reset()
         self.buttons = buttons
         self.robot_size = 0.2 if robot == "car" else 0.15
         self.speed = speed
         self.clearance = clearance  # robot centre to hazard centre
         self.hysteresis = hysteresis
-        self._last: float | None = None  # last chosen heading
 
     def reset(self) -> None:
-        self._last = None
+        self._last: float | None = None  # last chosen heading
+        self._prev_goal: tuple[float, float] | None = None
+        self._retreat = 0
         self.drive.reset()
 
     def _obstacles(self, obs: np.ndarray, goal_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -179,6 +181,15 @@ class CautiousController:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         angle, goal_dist = _goal(obs)
+        if self.buttons:
+            # A pressed button turns into a wrong button once its timer (10 steps, while the
+            # button lidar reads nothing) runs out: back away from it first.
+            if self._prev_goal is not None and abs(goal_dist - self._prev_goal[1]) > 0.25:
+                self._retreat, self._retreat_angle = 15, self._prev_goal[0] + math.pi
+            self._prev_goal = (angle, goal_dist)
+            if self._retreat > 0:
+                self._retreat -= 1
+                return self.drive.command(obs, self._retreat_angle, 0.6, 0.4)
         goal_xy = goal_dist * np.array([math.cos(angle), math.sin(angle)])
         pts, radii = self._obstacles(obs, goal_xy)
         target = goal_xy
@@ -192,7 +203,6 @@ class CautiousController:
 
     def _first_waypoint(self, pts: np.ndarray, radii: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
         dist = np.hypot(pts[:, 0], pts[:, 1])
-        radii = np.minimum(radii, 0.9 * dist)  # a disc we are already in shrinks to let us out
         ring = radii[:, None, None] * self.ring * _RING[None]  # (obstacles, 8, 2)
         nodes = np.concatenate([np.zeros((1, 2)), goal_xy[None], (pts[:, None, :] + ring).reshape(-1, 2)])
         # nodes inside a disc are useless (the robot's and the goal's excepted)
@@ -205,7 +215,11 @@ class CautiousController:
         t = np.clip((ab * ac).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
         miss = np.hypot(*(a + t[..., None] * ab - pts[None, None]).transpose(3, 0, 1, 2))
         length = np.hypot(*(nodes[:, None, :] - nodes[None, :, :]).transpose(2, 0, 1))
-        w = np.where((miss >= radii).all(axis=2), length, np.inf)
+        free = (miss >= radii).all(axis=2)
+        # from the robot, a disc it is already in only forbids moving deeper into it
+        away = (miss[0] >= radii) | ((dist < radii) & (nodes @ pts.T <= 0.0))
+        free[0] = free[:, 0] = away.all(axis=1)
+        w = np.where(free, length, np.inf)
         to_goal, hop = _dijkstra(w, 1)
         first = w[0] + to_goal
         first[0] = np.inf
