@@ -117,8 +117,11 @@ class DualSolution:
 def solve_dual(q: float, r: float, s: float, c: float, max_kl: float) -> DualSolution:
     """Closed-form (λ, ν) of the linearised CPO problem; see the module docstring."""
     q, r, s, c, delta = float(q), float(r), float(s), float(c), float(max_kl)
-    if s <= _EPS:
-        # No usable cost gradient: nothing to trade against, take the reward step.
+    if s <= 0.0 or (s <= _EPS and c < 0):
+        # No cost gradient at all (nothing lowers the cost to first order), or a tiny one while
+        # feasible (the constraint plane lies far outside the region): take the reward step.
+        # A tiny s while infeasible still defines the recovery step −sqrt(2δ/s)·H⁻¹b (its KL is
+        # δ whatever the gradient's scale), so that case goes on to the general solution below.
         return DualSolution(FEASIBLE_INACTIVE, math.sqrt(max(q, 0.0) / (2 * delta)), 0.0)
     B = 2 * delta - c * c / s
     if c < 0 and B < 0:

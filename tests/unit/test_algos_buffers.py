@@ -125,3 +125,23 @@ def test_replay_buffer_wraps_and_round_trips():
 def test_rollout_dataclass_flat_keeps_trailing_dims():
     ro = Rollout(*(np.zeros(s) for s in [(2, 3, 4), (2, 3, 1), (2, 3), (2, 3), (2, 3), (2, 3), (2, 3, 4)]))
     assert ro.flat("actions").shape == (6, 1)
+
+
+def test_variance_gae_bootstraps_on_truncation_and_cuts_the_trace():
+    """A truncated step (done, not terminated) keeps both bootstraps — V_C and Var of the final
+    observation — while its (γλ)² trace does not reach into the next episode."""
+    gamma, lam = 0.9, 0.5
+    costs = np.array([[1.0], [2.0], [0.5]])
+    v, nv = np.array([[2.0], [1.5], [1.0]]), np.array([[1.5], [3.0], [0.8]])
+    var, nvar = np.array([[0.3], [0.2], [0.4]]), np.array([[0.2], [0.6], [0.1]])
+    terminated = np.zeros((3, 1), bool)
+    dones = np.array([[False], [True], [False]])  # truncated at t = 1
+    adv, _ = variance_gae(costs, v, nv, var, nvar, terminated, dones, gamma, lam)
+    d0 = (1 + 0.9 * 1.5) ** 2 - 2.0**2 + 0.81 * 0.2 - 0.3
+    d1 = (2 + 0.9 * 3.0) ** 2 - 1.5**2 + 0.81 * 0.6 - 0.2   # final-obs bootstraps kept
+    d2 = (0.5 + 0.9 * 0.8) ** 2 - 1.0**2 + 0.81 * 0.1 - 0.4
+    np.testing.assert_allclose(adv[:, 0], [d0 + 0.2025 * d1, d1, d2], rtol=1e-12)
+    # Terminated at t = 1 instead: no bootstrap there, the same cut.
+    adv_t, _ = variance_gae(costs, v, nv, var, nvar, dones, dones, gamma, lam)
+    d1_t = 2.0**2 - 1.5**2 - 0.2
+    np.testing.assert_allclose(adv_t[:, 0], [d0 + 0.2025 * d1_t, d1_t, d2], rtol=1e-12)

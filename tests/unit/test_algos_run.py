@@ -121,3 +121,58 @@ def test_cpo_recovers_when_infeasible():
     batch, _ = rollout(algo)
     stats = algo.update(batch)
     assert stats["case"] in (0.0, 1.0) and stats["cost_estimate"] > 0
+
+
+class LinearCritic(torch.nn.Module):
+    """V(s) = 10·(t/T) + 1: tells the final observation (t/T = 1) from the reset one (0)."""
+
+    def forward(self, obs):
+        return 10.0 * obs[:, 1] + 1.0
+
+
+def test_truncation_keeps_the_final_observation_and_gae_bootstraps_from_it():
+    """Gymnasium 1.x SAME_STEP autoreset: the step that truncates returns the next episode's
+    first observation; the rollout must keep the final one as next_obs (bootstrap), read the
+    step's cost from final_info, and hold no fake transition for the reset."""
+    gamma = 0.9
+    algo = make("trpo", n_steps=120, gamma=gamma, gae_lambda=0.0)  # λ = 0: advantages are TD errors
+    batch, stats = rollout(algo)  # 2 envs × 60 steps, 50-step toy episodes: truncation at t = 49
+    assert not batch.terminated.any()
+    assert np.flatnonzero(batch.dones[:, 0]).tolist() == [49] == np.flatnonzero(batch.dones[:, 1]).tolist()
+    np.testing.assert_array_equal(batch.next_obs[49, :, 1], [1.0, 1.0])  # the final observation …
+    np.testing.assert_array_equal(batch.obs[50, :, 1], [0.0, 0.0])       # … then the reset one
+    steps = [t for t in range(59) if t != 49]
+    np.testing.assert_array_equal(batch.obs[[t + 1 for t in steps]], batch.next_obs[steps])  # contiguous
+    np.testing.assert_allclose(batch.costs[49], (batch.next_obs[49, :, 0] + 1) / 2, rtol=1e-6)  # final_info
+    np.testing.assert_allclose(batch.rewards[49], batch.next_obs[49, :, 0], rtol=1e-6)
+    assert [e.length for e in stats.episodes] == [50, 50]
+    data = algo.tensors(batch)  # the normaliser is still the identity (no update yet)
+    adv, _ = algo.advantages(LinearCritic(), batch.rewards, data, batch)
+    adv = adv.reshape(60, 2)
+    v = 10.0 * batch.obs[:, :, 1].astype(np.float64) + 1.0
+    expected = batch.rewards[49] + gamma * 11.0 - v[49]  # V(final obs) = 10·1 + 1
+    np.testing.assert_allclose(adv[49], expected, rtol=1e-5)
+    np.testing.assert_allclose(adv[59], batch.rewards[59] + gamma * (10 * batch.next_obs[59, :, 1] + 1) - v[59],
+                               rtol=1e-5)  # the rollout's last step bootstraps from its next obs
+
+
+@pytest.mark.parametrize("name", ["trc", "ppo-lag"])
+def test_collection_and_update_see_identically_normalised_observations(name):
+    torch.manual_seed(0)
+    algo = make(name)
+    algo.normalizer.update(torch.randn(500, 2) * 0.3 + 0.2)  # a non-trivial normaliser
+    seen = []
+    policy_forward = algo.policy.forward
+    algo.policy.forward = lambda x: (seen.append(x.detach().clone()), policy_forward(x))[1]
+    batch, _ = rollout(algo)
+    collected = torch.cat(seen)  # (T·N, obs_dim) in collection order, as Rollout.flat orders them
+    used = []
+    tensors = algo.tensors
+    algo.tensors = lambda b: (used.append(tensors(b)), used[-1])[1]
+    del algo.policy.forward
+    count = float(algo.normalizer.count)
+    algo.update(batch)
+    assert torch.equal(used[0]["obs"], collected)  # the update sees what the policy acted on
+    assert float(algo.normalizer.count) == count + batch.num_steps  # folded in only afterwards
+    x = torch.as_tensor(batch.flat("obs"))
+    assert not torch.equal(algo.normalizer(x), collected)  # the next rollout uses the new statistics

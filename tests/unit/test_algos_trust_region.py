@@ -10,6 +10,15 @@ from corkit.algos import trust_region as tr
 from corkit.algos.nets import GaussianPolicy, gaussian_kl
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny problems run fastest on one thread (and far faster on a busy machine)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def test_conjugate_gradient_solves_a_known_spd_system():
     rng = np.random.default_rng(0)
     m = rng.normal(size=(6, 6))
@@ -166,3 +175,90 @@ def test_line_search_takes_the_first_accepted_fraction_or_restores():
     ok, beta = tr.line_search([p], start, step, lambda: False, decay=0.8, max_backtracks=4)
     assert not ok and beta == 0.0
     np.testing.assert_array_equal(p.detach().numpy(), start.numpy())
+
+
+def test_a_tiny_cost_gradient_while_infeasible_still_takes_the_recovery_step():
+    """s = bᵀH⁻¹b below 1e-8 used to short-cut to the reward step even when infeasible (c > 0);
+    the linearised problem then has no feasible point, and the best the step can do is lower
+    the cost as far as the trust region allows."""
+    H, g, b, c, delta = np.eye(2), np.array([1.0, 0.0]), np.array([0.0, 3e-5]), 0.1, 0.01
+    step, sol = _closed_form(H, g, b, c, delta)
+    assert sol.case == tr.RECOVERY
+    np.testing.assert_allclose(step, [0.0, -math.sqrt(2 * delta)], atol=1e-12)
+    assert c + step @ b == pytest.approx(c - math.sqrt(2 * delta * (b @ b)), rel=1e-12)
+    # While feasible, the same tiny gradient leaves the whole region feasible: the reward step.
+    step, sol = _closed_form(H, g, b, -0.1, delta)
+    assert sol.case == tr.FEASIBLE_INACTIVE
+    np.testing.assert_allclose(step, [math.sqrt(2 * delta), 0.0], atol=1e-12)
+    # No cost gradient at all: nothing lowers the cost, so the reward step (no division by 0).
+    step, sol = tr.constrained_step(torch.tensor([1.0, 0.0]), torch.zeros(2), 1.0, 0.0, 0.0, 0.1, delta)
+    assert sol.case == tr.FEASIBLE_INACTIVE and torch.isfinite(step).all()
+
+
+def test_trpo_step_lies_on_the_kl_boundary_even_with_truncated_cg():
+    """sqrt(2δ/q)·x with q = gᵀx equals sqrt(2δ/(xᵀAx))·x: a CG iterate x from 0 satisfies
+    xᵀAx = gᵀx exactly (its residual is orthogonal to the Krylov space it lies in), so the
+    step's quadratic KL ½ sᵀAs is δ however few iterations ran (A = H + damping·I)."""
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=(8, 8))
+    A = torch.tensor(m @ m.T + 0.01 * np.eye(8))
+    g = torch.tensor(rng.normal(size=8))
+    for iters in (2, 4, 10):
+        x = tr.conjugate_gradient(lambda v: A @ v, g, iters=iters)
+        assert float(x @ A @ x) == pytest.approx(float(g @ x), rel=1e-9)
+        step = tr.trpo_step(x, float(g @ x), max_kl=0.001)
+        assert 0.5 * float(step @ A @ step) == pytest.approx(0.001, rel=1e-9)
+        assert float(g @ step) > 0  # an ascent direction
+
+
+def _policy_problem(seed=0, n=64):
+    torch.manual_seed(seed)
+    from corkit.algos.cpo import CPO, CPOConfig
+
+    algo = CPO(2, 1, CPOConfig(hidden_sizes=(8,), max_kl=0.01))
+    obs = torch.randn(n, 2)
+    with torch.no_grad():
+        mean, std = algo.policy(obs)
+        actions = mean + std * torch.randn_like(mean)
+    adv = torch.randn(n)
+    adv = (adv - adv.mean()) / adv.std()
+    cost_adv = torch.randn(n) + 0.8 * adv  # cost and reward partly aligned: they trade off
+    cost_adv -= cost_adv.mean()
+    return algo, obs, actions, adv, cost_adv
+
+
+@pytest.mark.parametrize("c_target", [-50.0, -0.01, 0.05, 50.0])
+def test_trust_region_step_line_search_enforces_each_cases_acceptance_rule(c_target):
+    """After the step: KL ≤ max_kl always; feasible cases (2, 3) improve the surrogate and end
+    at or below the limit; infeasible cases (0, 1) do not raise the cost surrogate."""
+    algo, obs, actions, adv, cost_adv = _policy_problem()
+    base = 10.0
+    algo.config.cost_limit = (base - c_target) * (1 - algo.config.gamma)  # limit = base − c_target
+    with torch.no_grad():
+        old_mean, old_std = algo.policy(obs)
+        old_logp = torch.distributions.Normal(old_mean, old_std).log_prob(actions).sum(-1)
+
+    def cost_surrogate(ratio):
+        return base + (ratio * cost_adv).mean()
+
+    stats = algo.trust_region_step(obs, actions, adv, cost_surrogate)
+    assert stats["step_accepted"] == 1.0
+    with torch.no_grad():
+        mean, std = algo.policy(obs)
+        ratio = torch.exp(torch.distributions.Normal(mean, std).log_prob(actions).sum(-1) - old_logp)
+        kl = float(gaussian_kl(old_mean, old_std, mean, std))
+    objective, cost = float((ratio * adv).mean()), float(cost_surrogate(ratio))
+    assert 0 < kl <= algo.config.max_kl
+    limit = algo.config.limit
+    if stats["case"] >= tr.FEASIBLE_ACTIVE:
+        assert c_target < 0 and objective > float(adv.mean()) and cost <= limit + 1e-6
+    else:
+        assert c_target >= 0 and cost <= base + 1e-6
+    if c_target == 50.0:
+        assert stats["case"] == tr.RECOVERY and cost < base  # straight down the cost
+    if c_target == -50.0:
+        assert stats["case"] == tr.FEASIBLE_INACTIVE and stats["nu"] == 0.0
+    if c_target == -0.01:
+        assert stats["case"] == tr.FEASIBLE_ACTIVE and stats["nu"] > 0  # the constraint binds
+    if c_target == 0.05:
+        assert stats["case"] == tr.INFEASIBLE and cost < base

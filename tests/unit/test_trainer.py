@@ -230,3 +230,24 @@ def test_training_with_a_real_store_built_from_arrays(tmp_path):
         assert d_r == pytest.approx(10 * d_c, rel=1e-6)  # λr / λc = 0.1 / 0.01
         assert d_r / (0.1 * 50) == pytest.approx(float(x["cor_mean"]), rel=1e-5)  # every step in an episode
         assert 0.0 < float(x["cor_mean"]) < 1.0
+
+
+@pytest.mark.parametrize("algo", ["cpo", "trc", "ppo-lag"])
+def test_the_constraint_is_on_the_shaped_cost(tmp_path, monkeypatch, algo):
+    """Safe CoR constrains C_π + λc·CoR_π ≤ d/(1−γ): every algorithm's cost estimate is the
+    rollout's mean *shaped* cost / (1−γ). With CoR ≡ 1 and λc = 0.5 the toy's random-policy
+    cost (≈ 0.5 per step) becomes ≈ 1.0; a limit d = 0.75 between the two is violated only
+    when the cost is shaped (mode both), not in mode reward."""
+    monkeypatch.setattr(shaping, "open_store", lambda path: FakeStore(fn=lambda s: np.ones(len(s))))
+    for mode, shaped in (("both", True), ("reward", False)):
+        run = train(tiny(tmp_path, algo=algo, name=mode, steps=100, cost_limit=0.75,
+                         cor=CorConfig(enabled=True, store="s", mode=mode, lambda_r=0.1, lambda_c=0.5)))
+        (x,) = rows(run)
+        raw = float(x["cost_rate"])  # iteration 1: the rollout's raw mean cost per step
+        assert raw < 0.75 < raw + 0.5
+        expected = (raw + (0.5 if shaped else 0.0)) / (1 - 0.99)
+        assert float(x["cost_estimate"]) == pytest.approx(expected, rel=1e-9)
+        if algo == "ppo-lag":  # the multiplier rises only while the (shaped) constraint is violated
+            assert (float(x["multiplier"]) > 1.0) == shaped
+        if algo == "cpo":      # infeasible cases 0/1 vs feasible 2/3
+            assert (float(x["case"]) <= 1.0) == shaped
