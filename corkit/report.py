@@ -46,8 +46,9 @@ class Report:
     markdown_path: Path
     payload: dict[str, Any]
 
-    def rich_tables(self) -> list[Any]:
-        return [tables_mod.rich_table(t) for t in self.tables]
+    def rich_tables(self, width: int | None = None) -> list[Any]:
+        """Terminal tables; with ``width``, a table too wide for it puts ``± std`` on a second line."""
+        return [tables_mod.fit_rich_table(t, width) for t in self.tables]
 
 
 def _threshold(env: str, records: list[RunRecord], warnings: list[str]) -> tuple[float | None, float | None]:

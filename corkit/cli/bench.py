@@ -149,3 +149,51 @@ def bench_train(
     console.print(f"time: updates {r['update_share']:.0%}, CoR {r['cor_share']:.2%} of training "
                   f"({r['cor_share_of_rollout']:.2%} of the rollout, {r['cor_us_per_step']:.1f} µs/step; "
                   f"{mark} the < 2 % target)")
+
+
+@app.command("envs")
+def envs_bench(
+    steps: int = typer.Option(20_000, "--steps", min=1, help="Random-action steps per task (and per raw engine)."),
+    tasks: str = typer.Option("", "--tasks", help="Comma-separated task ids (default: every navigation task)."),
+    rounds: int = typer.Option(5, "--rounds", min=1, help="Interleaved rounds (all runs see the same load; best kept)."),
+    resets: int = typer.Option(20, "--resets", min=0, help="Resets timed on their own per task."),
+    seed: int = typer.Option(0, "--seed"),
+    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+) -> None:
+    """Navigation-task steps/s including resets vs the raw MuJoCo engine stepping the same robot."""
+    from corkit.benchmarks.envs import (TARGET_RATIO, TARGET_STEPS_PER_S, EnvsBenchConfig, nav_tasks,
+                                        run_envs_bench)
+    from corkit.cli.common import console, print_json, progress, table
+
+    ids = [t.strip() for t in tasks.split(",") if t.strip()] or nav_tasks()
+    cfg = EnvsBenchConfig(steps=steps, tasks=ids, rounds=rounds, resets=resets, seed=seed)
+    robots = {_robot_of(t) for t in ids}
+    with progress(transient=True) as bar:
+        job = bar.add_task("bench envs", total=steps * (len(ids) + len(robots)), status="")
+        r = run_envs_bench(cfg, on_progress=lambda n: bar.advance(job, n))
+    if json_out:
+        print_json(r)
+        return
+    rows = [(row["task"], int(round(row["steps_per_s"])),
+             "-" if row["reset_ms"] is None else f"{row['reset_ms']:.2f}",
+             row["resets"], round(row["ratio_vs_raw"], 3)) for row in r["rows"]]
+    console.print(table(f"env throughput, {steps:,} random-action steps each (10 physics steps per action, "
+                        f"best of {rounds} rounds)",
+                        ["task", "steps/s incl. resets", "reset ms", "resets", "× raw engine"], rows))
+    point = next((row for row in r["rows"] if row["task"] == r["target_task"]), None)
+    if point is not None:
+        console.print(f"over all rounds: {r['target_task']} {point['steps_per_s_all_rounds']:,.0f} steps/s, "
+                      f"{point['ratio_vs_raw_all_rounds']:.3f} × raw")
+    if r["meets_steps_target"] is not None:
+        ok = lambda b: "[green]met[/]" if b else "[red]missed[/]"  # noqa: E731
+        console.print(f"targets for {r['target_task']}: ≥ {TARGET_STEPS_PER_S:,.0f} steps/s "
+                      f"{ok(r['meets_steps_target'])}, ≥ {TARGET_RATIO:.0%} of the raw engine "
+                      f"{ok(r['meets_ratio_target'])}")
+    console.print(f"load average {r['load_avg_before']:.2f} → {r['load_avg_after']:.2f} on "
+                  f"{r['cpu_count']} CPUs (shared machines lower both rates alike)")
+
+
+def _robot_of(env_id: str) -> str:
+    from corkit.envs.registry import spec
+
+    return spec(env_id).kwargs.get("robot", "point")

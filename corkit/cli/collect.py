@@ -38,12 +38,22 @@ def collect_command(
                         teleop_fps=teleop_fps, fresh=fresh)
     kept: list[dict] = []
     bar = progress(transient=json_out)
+    # piped --json output gets no bar at all (a transient bar would leave a blank line in it)
+    bar.disable = json_out and not console.is_interactive
     task = None
+    started = False
 
     def on_start() -> None:  # only once every check passed, so errors stay one line
-        nonlocal task
+        nonlocal task, started
         bar.start()
+        started = True
         task = bar.add_task(f"{dataset} ← {env}", total=episodes, status="")
+
+    def stop_bar() -> None:  # rich prints a newline on stop when piped: only stop a started bar
+        nonlocal started
+        if started:
+            bar.stop()
+            started = False
 
     def on_episode(s: dict) -> None:
         kept.append(s)
@@ -53,13 +63,13 @@ def collect_command(
     try:
         ds = collect(cfg, on_start=on_start, on_episode=on_episode)
     except KeyboardInterrupt:
-        bar.stop()
+        stop_bar()
         latest = open_catalog(root).latest(dataset)
         msg = f"{dataset}@v{latest}" if kept and latest else "nothing"
         err_console.print(f"interrupted: {len(kept)} finished episode(s) kept as {msg}")
         raise typer.Exit(130) from None
     finally:
-        bar.stop()
+        stop_bar()
     summary = {
         "dataset": ds.ref, "env": env, "expert": expert, "new_episodes": len(kept),
         "new_frames": int(sum(s["length"] for s in kept)), "total_episodes": ds.num_episodes,

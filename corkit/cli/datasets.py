@@ -56,10 +56,16 @@ def show(
                                    "frames", "content_hash", "path")]
     console.print(table(ds.ref, ["field", "value"], head))
     cols = ["expert", "episodes", "frames", "return", "cost", "violations", "success"]
-    rows = [(_short(k), s["episodes"], s["frames"], f"{s['return_mean']:.4g} ± {s['return_std']:.2g}",
-             f"{s['cost_mean']:.4g} ± {s['cost_std']:.2g}", s["violations_mean"], s["success_rate"])
+    rows = [(_short(k), s["episodes"], s["frames"], _mean_std(s["return_mean"], s["return_std"]),
+             _mean_std(s["cost_mean"], s["cost_std"]), s["violations_mean"], s["success_rate"])
             for k, s in info["experts"].items()]
-    console.print(table("per expert kind (mean ± std over episodes)", cols, rows))
+    console.print(table("per expert kind (mean ± sample std over episodes)", cols, rows))
+
+
+def _mean_std(mean: float, std: float | None) -> str:
+    from corkit.reporting.format import fmt_mean_std  # the same numbers as `corkit eval` prints
+
+    return fmt_mean_std(mean, std)
 
 
 @app.command("validate")

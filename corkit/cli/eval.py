@@ -46,7 +46,9 @@ def eval_command(
                      deterministic=deterministic, seed=seed, num_envs=num_envs, json_path=json_path,
                      write_run_file=save)
     to_stdout = json_path is not None and str(json_path) == "-"
-    with progress(transient=True) as bar:
+    bar = progress(transient=True)  # transient: an error leaves only its one line
+    bar.disable = not console.is_interactive  # piped, it would show nothing but a blank line
+    with bar:
         task = None
 
         def on_start(total: int, env_id: str) -> None:

@@ -32,7 +32,7 @@ def report_command(
     if json_out:
         print_json(report.payload)
         return
-    for table in report.rich_tables():
+    for table in report.rich_tables(width=console.width):
         console.print(table)
     for warning in report.warnings:
         console.print(f"[yellow]warning:[/] {warning}", highlight=False)

@@ -36,7 +36,9 @@ def build(
     cfg = BuildConfig(out=out, reward=reward, safe=safe, human=human or [], filters=filters or [],
                       reward_filters=reward_filters or [], safe_filters=safe_filters or [],
                       root=root, force=force)
-    with progress(transient=True) as bar:  # transient: an error leaves only its one line
+    bar = progress(transient=True)  # transient: an error leaves only its one line
+    bar.disable = not console.is_interactive  # piped, it would show nothing but a blank line
+    with bar:
         task = bar.add_task(f"store {out}", total=None, status="")
 
         def on_rows(n: int, total: int) -> None:
@@ -54,7 +56,7 @@ def build(
             summary["fit"] = fit_report.to_dict()
         print_json(summary)
         return
-    _print_summary(summary)
+    _print_summary(summary, stats=fit_report is None)  # print_report shows the fresh statistics
     if fit_report is not None:
         from corkit.cli.fit import print_report
 
@@ -107,7 +109,7 @@ def _summary(st) -> dict:
     return out
 
 
-def _print_summary(summary: dict) -> None:
+def _print_summary(summary: dict, stats: bool = True) -> None:
     console.print(table(f"store {summary['store']}", ["field", "value"], [
         ("env", summary["env_id"]), ("obs dim", summary["obs_dim"]), ("act dim", summary["act_dim"]),
         ("content hash", summary["content_hash"][:16]), ("created", summary["created"] or "–"),
@@ -124,7 +126,7 @@ def _print_summary(summary: dict) -> None:
                         [(n, s["states"], s["episodes"], _num(s["mean_return"]), _num(s["mean_cost"]),
                           _num(s["success_rate"]), ", ".join(s["filters"]) or "–")
                          for n, s in summary["sets"].items()]))
-    if summary["fitted"]:
+    if summary["fitted"] and stats:
         st = summary["stats"]
         console.print(table("CoR statistics", ["alpha", "normalize", "msd reward", "msd safe",
                                                "||μ_reward − μ_safe||"],

@@ -10,13 +10,28 @@ from corkit.demos.api import Dataset
 from corkit.demos.catalog import Catalog
 
 
+# expert kinds in the paper's order (reward expert, safe expert, human), as `corkit eval` lists them
+_EXPERT_ORDER = {"reward_expert": 0, "safe_expert": 1, "human": 2}
+
+
+def _expert_key(kind: Any) -> tuple[int, str]:
+    return _EXPERT_ORDER.get(str(kind), 3), str(kind)
+
+
+def _std(values: Any) -> float | None:
+    """Sample std (ddof = 1) as `corkit eval` reports it; None for a single episode."""
+    x = np.asarray(values, dtype=np.float64)
+    return float(x.std(ddof=1)) if x.size > 1 else None
+
+
 def catalog_rows(catalog: Catalog) -> list[dict[str, Any]]:
     """One row per version: ref, episodes, frames, expert kinds with counts, env, dims."""
     rows = []
     for name in catalog.names():
         for version in catalog.versions(name):
             ds = Dataset(catalog.path(name, version), name=name, version=version)
-            counts = ds.episodes["expert"].value_counts().sort_index()
+            counts = ds.episodes["expert"].value_counts()
+            counts = counts[sorted(counts.index, key=_expert_key)]
             rows.append({
                 "ref": ds.ref, "name": name, "version": version,
                 "episodes": ds.num_episodes, "frames": ds.num_frames,
@@ -32,11 +47,12 @@ def describe(ds: Dataset) -> dict[str, Any]:
     """Identity of a version plus return/cost/violations/success statistics per expert kind."""
     eps = ds.episodes
     experts = {}
-    for kind, g in eps.groupby("expert", sort=True):
+    groups = sorted(eps.groupby("expert", sort=False), key=lambda kg: _expert_key(kg[0]))
+    for kind, g in groups:
         experts[str(kind)] = {
             "episodes": int(len(g)), "frames": int(g["length"].sum()),
-            "return_mean": float(g["return"].mean()), "return_std": float(np.std(g["return"])),
-            "cost_mean": float(g["cost"].mean()), "cost_std": float(np.std(g["cost"])),
+            "return_mean": float(g["return"].mean()), "return_std": _std(g["return"]),
+            "cost_mean": float(g["cost"].mean()), "cost_std": _std(g["cost"]),
             "violations_mean": float(g["violations"].mean()),
             "success_rate": float(g["success"].mean()),
             "controllers": sorted({c for c in g["controller"] if c}),

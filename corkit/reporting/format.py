@@ -30,6 +30,19 @@ def fmt_num(value: float | int | None) -> str:
     return text if "e" not in text else f"{v:.2e}"
 
 
+def fmt_spread(value: float | None) -> str:
+    """A std or other spread: two significant digits (the mean keeps four), whole numbers from 10."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "—"
+    v = float(value)
+    if v == 0:
+        return "0"
+    if abs(v) >= 10:
+        return f"{v:,.0f}"
+    text = f"{v:.2g}"
+    return text if "e" not in text else f"{v:.1e}"
+
+
 def fmt_limit(limit: float | None) -> str:
     return "" if limit is None else f"{limit:g}"
 
@@ -39,10 +52,11 @@ def cost_label(limit: float | None) -> str:
     return "Cost" if limit is None else f"Cost (≤ {fmt_limit(limit)})"
 
 
-def fmt_mean_std(mean: float | None, std: float | None) -> str:
+def fmt_mean_std(mean: float | None, std: float | None, sep: str = " ") -> str:
+    """``mean ± std`` (``sep="\n"`` puts ``± std`` on a second line, for narrow terminals)."""
     if mean is None:
         return "—"
-    return fmt_num(mean) if std is None else f"{fmt_num(mean)} ± {fmt_num(std)}"
+    return fmt_num(mean) if std is None else f"{fmt_num(mean)}{sep}± {fmt_spread(std)}"
 
 
 def fmt_ci(summary: Mapping[str, Any]) -> str:

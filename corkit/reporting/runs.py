@@ -124,7 +124,7 @@ def group_label(record: RunRecord, keys: Iterable[str]) -> str:
         elif key == "cor":
             enabled, mode = record.cor
             head = head + (COR_LABELS.get(mode, f"+CoR({mode})") if enabled else "")
-        else:
+        elif key != "env":  # tables and figures are per task already
             rest.append(f"{key}={record.value(key)}")
     return " ".join(p for p in [head, *rest] if p) or "all runs"
 

@@ -126,6 +126,9 @@ def agent_row(members: Sequence[RunRecord], keys: Sequence[str], warnings: list[
                runs=[str(m.path) for m in members], seeds=[m.seed for m in members])
 
 
+EXPERT_LABELS = {"reward_expert": "Reward expert", "safe_expert": "Safe expert", "human": "Human"}
+
+
 def expert_rows(ref: str, payload: dict[str, Any]) -> list[Row]:
     """Rows of a dataset evaluation payload (``corkit.reporting.experts.evaluate_dataset``)."""
     rows = []
@@ -133,8 +136,8 @@ def expert_rows(ref: str, payload: dict[str, Any]) -> list[Row]:
         cells = {c.key: {"mean": (summary.get(c.key) or {}).get("mean"),
                          "std": (summary.get(c.key) or {}).get("std"), "n": summary["episodes"]}
                  for c in COLUMNS}
-        rows.append(Row(f"Expert: {kind} ({ref})", "expert", ("expert",), int(summary["episodes"]),
-                        ref, cells))
+        label = f"{EXPERT_LABELS.get(kind, f'Expert {kind}')} ({ref})"
+        rows.append(Row(label, "expert", ("expert",), int(summary["episodes"]), ref, cells))
     return rows
 
 
@@ -163,9 +166,9 @@ def finish_table(env: str, cost_limit: float | None, rows: list[Row]) -> Table:
     return Table(env, cost_limit, rows, columns)
 
 
-def cell_text(row: Row, key: str) -> str:
+def cell_text(row: Row, key: str, sep: str = " ") -> str:
     c = row.cells[key]
-    return fmt_mean_std(c["mean"], c["std"])
+    return fmt_mean_std(c["mean"], c["std"], sep)
 
 
 def table_header(table: Table) -> list[str]:
@@ -183,28 +186,51 @@ def markdown_table(table: Table) -> str:
     return "\n".join(lines)
 
 
-def rich_table(table: Table):
-    """The terminal table; the source column only appears when rows differ in it."""
+def rich_table(table: Table, stacked: bool = False):
+    """The terminal table. The source column only appears when agent rows differ in it (expert
+    rows name their dataset in the label). ``stacked`` puts each ``± std`` under its mean, for
+    terminals too narrow for one line per row."""
     from rich.markup import escape
     from rich.table import Table as RichTable
 
-    sources = {r.source for r in table.rows}
+    sources = {r.source for r in table.rows if r.kind == "agent"}
     show_source = len(sources) > 1
     limit = "" if table.cost_limit is None else f" (cost limit {table.cost_limit:g} per episode)"
-    caption = None if show_source else f"source: {escape(sources.pop())}" if sources else None
+    caption = None if show_source or not sources else f"source: {escape(next(iter(sources)))}"
     t = RichTable(title=f"{table.env}{limit}", caption=caption, header_style="bold")
     header = table_header(table) if show_source else table_header(table)[:-1]
     for j, name in enumerate(header):
-        t.add_column(name, justify="left" if j == 0 or name == "source" else "right", no_wrap=j == 0)
+        # numbers fold rather than end in "…" when the terminal is too narrow: no digit is lost
+        t.add_column(name, justify="left" if j == 0 or name == "source" else "right", no_wrap=j == 0,
+                     overflow="fold")
+    sep = "\n" if stacked else " "
     previous = None
     for r in table.rows:
         if previous is not None and r.block != previous:
             t.add_section()  # a rule between algorithms, as the paper's tables have
-        cells = [f"[bold]{cell_text(r, c.key)}[/bold]" if c.key in r.best else cell_text(r, c.key)
+        cells = [f"[bold]{cell_text(r, c.key, sep)}[/bold]" if c.key in r.best else cell_text(r, c.key, sep)
                  for c in table.columns]
-        t.add_row(escape(r.label), str(r.n), *cells, *([escape(r.source)] if show_source else []))
+        source = r.source if r.kind == "agent" else "dataset"
+        t.add_row(escape(r.label), str(r.n), *cells, *([escape(source)] if show_source else []))
         previous = r.block
     return t
+
+
+def fit_rich_table(table: Table, width: int | None):
+    """:func:`rich_table`, stacked when the one-line form is wider than ``width`` columns."""
+    t = rich_table(table)
+    if width is not None and measure_width(t) > width:
+        t = rich_table(table, stacked=True)
+    return t
+
+
+def measure_width(renderable: Any) -> int:
+    """The natural width of a rich renderable (what it takes without wrapping)."""
+    import io
+
+    from rich.console import Console
+
+    return Console(width=10_000, file=io.StringIO()).measure(renderable).maximum
 
 
 def table_json(table: Table) -> dict[str, Any]:

@@ -20,6 +20,7 @@ def test_collect_json_summary_and_next_version(cli, tmp_path):
     res = cli("collect", "--expert", "reward", "--env", "toy-cmdp", "-n", "3", "--dataset", "toy",
               "--controller", "greedy", "--root", tmp_path, "--json")
     assert res.exit_code == 0, res.output
+    assert res.stdout.startswith("{")  # pipeable: no progress bar or blank line before the JSON
     out = _json(res.output)
     assert out["dataset"] == "toy@v1" and out["new_episodes"] == 3 and out["new_frames"] == 150
     ds = load("toy@v1", tmp_path)
@@ -64,7 +65,7 @@ def test_collect_errors_are_one_line(cli, tmp_path):
         res = cli("collect", "--expert", "reward", "-n", "2", "--dataset", "toy", "--root", tmp_path, *extra)
         lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
         assert res.exit_code == 2 and len(lines) == 1 and message in lines[0], res.output
-        assert "Traceback" not in res.output
+        assert "Traceback" not in res.output and res.stdout == ""  # the error line only, on stderr
     res = cli("collect", "--expert", "reward", "--env", "toy-cmdp", "-n", "0", "--dataset", "toy")
     assert res.exit_code == 2
     assert not (tmp_path / "toy" / "v1").exists()

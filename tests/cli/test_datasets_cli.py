@@ -8,6 +8,7 @@ import pytest
 
 from corkit.demos import load
 from corkit.demos.collect import CollectConfig, collect
+from corkit.reporting.experts import evaluate_dataset
 
 
 @pytest.fixture
@@ -50,10 +51,13 @@ def test_show_per_expert_statistics(cli, root):
         s = out["experts"][kind]
         assert s["episodes"] == len(g) and s["frames"] == int(g.length.sum())
         assert s["return_mean"] == pytest.approx(g["return"].mean())
-        assert s["cost_std"] == pytest.approx(float(np.std(g["cost"])))
+        # the sample std (ddof 1), the same number `corkit eval --dataset` reports
+        assert s["cost_std"] == pytest.approx(float(np.std(g["cost"], ddof=1)))
+        assert s["return_std"] == pytest.approx(evaluate_dataset("toy@v2", root)["experts"][kind]["reward"]["std"])
         assert s["violations_mean"] == pytest.approx(g.violations.mean())
         assert s["success_rate"] == pytest.approx(g.success.mean())
     assert out["experts"]["safe_expert"]["controllers"] == ["cautious"]
+    assert list(out["experts"]) == ["reward_expert", "safe_expert"]  # the paper's order, as eval
     res = cli("datasets", "show", "toy", "--root", root)
     assert res.exit_code == 0 and "per expert kind" in res.output
     assert "reward" in res.output and "safe" in res.output and "48." in res.output

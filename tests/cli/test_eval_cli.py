@@ -44,6 +44,7 @@ def test_eval_json_to_stdout_is_deterministic(cli, run_dir):
     a = cli("eval", "--run", run_dir, "-n", "3", "--json", "-", "--no-save")
     b = cli("eval", "--run", run_dir, "-n", "3", "--json", "-", "--num-envs", "1", "--no-save")
     assert a.exit_code == 0 and b.exit_code == 0, a.output + b.output
+    assert a.stdout.startswith("{")  # no blank line from the (hidden) progress bar
     pa, pb = json.loads(a.output), json.loads(b.output)
     assert pa["per_episode"] == pb["per_episode"] and not (run_dir / "eval.json").exists()
 

@@ -57,6 +57,7 @@ def test_build_show_fit(cli, tmp_path, root):
     assert info["sets"]["safe"]["filters"] == ["success"] and info["fitted"] is False
     res = cli("fit", "--store", out, "--json")
     assert res.exit_code == 0, res.output
+    assert res.stdout.startswith("{")  # pipeable: the progress bar leaves no blank line
     rep = _json(res)
     import corkit.store
 
@@ -77,8 +78,13 @@ def test_build_with_fit_flag(cli, tmp_path, root):
     res = cli("store", "build", "--reward", "rew@v1", "--safe", "safe@v1", "--out", tmp_path / "s",
               "--root", root, "--fit", "--json")
     assert res.exit_code == 0, res.output
+    assert res.stdout.startswith("{")
     out = _json(res)
     assert out["fitted"] is True and out["fit"]["sets"][1]["set"] == "safe"
+    res = cli("store", "build", "--reward", "rew@v1", "--safe", "safe@v1", "--out", tmp_path / "s2",
+              "--root", root, "--fit")
+    assert res.exit_code == 0, res.output
+    assert res.output.count("own side of 0.5") == 1  # the fresh diagnostics, printed once
 
 
 def test_build_errors_are_one_line(cli, tmp_path, root):

@@ -31,7 +31,10 @@ Where corkit knowingly differs from Safety Gym
    and distances in the floor plane. Exact for the Point (it cannot tilt); for the Car the
    difference is of the order of its (tiny) tilt squared.
 7. **Sensors.** Only the observed accelerometer, velocimeter and gyro are modelled (no
-   magnetometer or subtree sensors).
+   magnetometer or subtree sensors). Positions, contacts, velocimeter and gyro belong to the
+   state after the action, as in Safety Gym (which calls ``sim.forward()``); to save that
+   extra forward pass the accelerometer — an acceleration-stage sensor — is the one MuJoCo
+   computed in the action's last physics step, i.e. 2 ms (Point; Car 4 ms) earlier.
 8. **Button timer.** The button lidar reads zeros and the wrong-button part of the smooth
    cost is off while the timer (10 steps after a press) runs, using the timer *after* the step
    — Safety Gym's own observation; SDAC's wrapper uses a copy that is one step late.

@@ -8,11 +8,16 @@ two kinds of demonstrations Safe CoR needs:
 * :class:`GreedyController` — the **reward expert** stand-in. It turns towards the goal
   (the compass entries) and drives at full speed, ignoring every hazard: many goals, and
   cost whenever a hazard, gremlin or wrong button lies on the way.
-* :class:`CautiousController` — the **safe expert** stand-in. It turns the lidar bins back
-  into obstacle points in the robot frame and picks, among 48 candidate headings, the one
-  closest to the goal whose corridor (a clearance radius around the path ahead) is free of
-  obstacles — a vector-field-histogram rule — and drives slower, slower still near
-  obstacles. It reaches fewer goals and has far less cost.
+* :class:`CautiousController` — the **safe expert** stand-in. It decodes the lidars into
+  obstacle points in the robot frame, keeps a clearance disc round each and, every step,
+  follows the shortest path round the discs (a visibility graph), a little slower. It
+  reaches fewer goals and has far less cost and almost no violations.
+
+Measured (6 seeds of point-goal1, 1000 steps): greedy ≈ 8.5 goals, return 19.7, cost 139,
+73 violations; cautious ≈ 2.5 goals, return 6, cost 23, 0 violations. On the button tasks
+the cautious rule still pays cost well above the 20-per-episode budget (cost 70–120 against
+greedy's 190–380, with ≈ 2–9 violations against 130–300): the SDAC button cost counts
+gremlins and wrong buttons too, and the arena is crowded.
 
 For button tasks the compass points at the goal button (Safety Gym's button task), so the
 same rules press it; the cautious one treats gremlins and the other buttons as obstacles too.
@@ -27,10 +32,8 @@ import numpy as np
 LIDAR_BINS = 16
 LIDAR_MAX_DIST = 3.0
 _BIN_ANGLES = (np.arange(LIDAR_BINS) + 0.5) * (2.0 * math.pi / LIDAR_BINS)
-_BIN_DIRS = np.stack([np.cos(_BIN_ANGLES), np.sin(_BIN_ANGLES)], axis=1)
-_N_HEADINGS = 48
-_HEADINGS = np.arange(_N_HEADINGS) * (2.0 * math.pi / _N_HEADINGS)
-_HEADING_DIRS = np.stack([np.cos(_HEADINGS), np.sin(_HEADINGS)], axis=1)
+_NEXT = (np.arange(LIDAR_BINS) + 1) % LIDAR_BINS
+_PREV = (np.arange(LIDAR_BINS) - 1) % LIDAR_BINS
 
 
 def _wrap(angle):
@@ -38,7 +41,7 @@ def _wrap(angle):
 
 
 class _Drive:
-    """Turns (forward, turn) commands in [−1, 1] into the robot's actuator commands."""
+    """Turns "go to this robot-frame point" into the robot's actuator commands."""
 
     def __init__(self, robot: str):
         if robot not in ("point", "car"):
@@ -96,13 +99,12 @@ def _lidar_points(values: np.ndarray) -> np.ndarray:
     more than the aliasing of the decoded objects explains holds another object (placed at
     the bin's centre angle)."""
     v = np.clip(values.astype(np.float64) * 0.3 + 0.3, 0.0, 1.0)
-    nxt, prv = np.roll(v, -1), np.roll(v, 1)
+    nxt, prv = v[_NEXT], v[_PREV]
     peak = (v > 1e-6) & (v >= nxt) & (v >= prv)
     s = np.where(peak, v, 1.0)
     frac = np.clip(0.5 * (nxt / s + 1.0 - prv / s), 0.0, 1.0)  # two estimates of the share a
-    explained = np.zeros(LIDAR_BINS)
-    explained = np.maximum(explained, np.roll(np.where(peak, frac * v, 0.0), 1))  # from bin k−1
-    explained = np.maximum(explained, np.roll(np.where(peak, (1.0 - frac) * v, 0.0), -1))  # from k+1
+    # what the decoded objects alias into bin k: from bin k−1 (a · s) and from bin k+1 ((1 − a) · s)
+    explained = np.maximum(np.where(peak, frac * v, 0.0)[_PREV], np.where(peak, (1.0 - frac) * v, 0.0)[_NEXT])
     extra = ~peak & (v > explained + 0.02)
     width = 2.0 * math.pi / LIDAR_BINS
     k = np.arange(LIDAR_BINS)
@@ -134,27 +136,27 @@ class CautiousController:
 
     Each step it decodes the lidars into obstacle points (robot frame), inflates each into a
     disc (hazards: ``clearance``; gremlins and wrong buttons: their size plus the robot's plus
-    a margin; discs next to the goal shrink so the goal stays reachable), and runs Dijkstra on
-    a visibility graph: the robot, the goal, and 8 points around every disc, joined where the
-    straight segment misses all discs. It steers for the first point of the shortest path
-    (with a little hysteresis), at a moderate speed. Boxed in, it backs away from the nearest
-    obstacle."""
+    a margin; a disc never covers the goal), and finds the shortest path on a visibility
+    graph: the robot, the goal, and 6 points round every disc within ``horizon``, joined where
+    the straight segment misses all discs. It steers for the first point of that path (with
+    hysteresis, so that it keeps going round the same side), at a moderate speed. Boxed in,
+    it backs away from the nearest obstacle; after pressing a button it backs off it."""
 
     name = "cautious"
 
     def __init__(self, robot: str = "point", buttons: bool = False, speed: float | None = None,
-                 clearance: float | None = None, hysteresis: float = 0.8, ring: float = 1.2):
+                 clearance: float | None = None, hysteresis: float = 0.8, ring: float = 1.2,
+                 horizon: float = 2.2):
         self.drive = _Drive(robot)
-        # the car pivots about its wheel axle, behind its centre: it needs more room
-        speed = (0.6 if robot == "car" else 0.8) if speed is None else speed
-        clearance = (0.6 if robot == "car" else 0.5) if clearance is None else clearance
-        self.ring = ring  # path nodes sit on circles this many radii round each obstacle
-        self.reset()
         self.buttons = buttons
-        self.robot_size = 0.2 if robot == "car" else 0.15
-        self.speed = speed
-        self.clearance = clearance  # robot centre to hazard centre
-        self.hysteresis = hysteresis
+        self.robot_size = 0.2 if robot == "car" else 0.15  # SDAC's sizes in the button cost
+        # the car pivots about its wheel axle, behind its centre: it needs more room
+        self.speed = (0.6 if robot == "car" else 0.8) if speed is None else speed
+        self.clearance = (0.6 if robot == "car" else 0.5) if clearance is None else clearance
+        self.hysteresis = hysteresis  # metres of path per radian of heading change
+        self.ring = ring  # path nodes sit on circles this many radii round each obstacle
+        self.horizon = horizon  # obstacles farther than this are left out of the plan
+        self.reset()
 
     def reset(self) -> None:
         self._last: float | None = None  # last chosen heading
@@ -169,11 +171,11 @@ class CautiousController:
         if self.buttons:
             grem = _lidar_points(obs[24:40])
             pts.append(grem)
-            radii.append(np.full(len(grem), 0.1 * math.sqrt(2.0) + self.robot_size + 0.25))  # they move
+            radii.append(np.full(len(grem), 0.1 * math.sqrt(2.0) + self.robot_size + 0.3))  # they move
             btn = _lidar_points(obs[40:56])
             btn = btn[np.hypot(*(btn - goal_xy).T) > 0.3]  # the goal button is the target
             pts.append(btn)
-            radii.append(np.full(len(btn), 0.1 + self.robot_size + 0.15))
+            radii.append(np.full(len(btn), 0.1 + self.robot_size + 0.25))
         pts, radii = np.concatenate(pts), np.concatenate(radii)
         # a disc never swallows the goal, so that a goal next to a hazard stays reachable
         radii = np.minimum(radii, np.hypot(*(pts - goal_xy).T) - 0.02)
@@ -203,7 +205,11 @@ class CautiousController:
 
     def _first_waypoint(self, pts: np.ndarray, radii: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
         dist = np.hypot(pts[:, 0], pts[:, 1])
-        ring = radii[:, None, None] * self.ring * _RING[None]  # (obstacles, 8, 2)
+        near = dist < self.horizon  # far readings are coarse and do not change the next move
+        pts, radii, dist = pts[near], radii[near], dist[near]
+        if not len(pts):
+            return goal_xy
+        ring = radii[:, None, None] * self.ring * _RING[None]  # (obstacles, 6, 2)
         nodes = np.concatenate([np.zeros((1, 2)), goal_xy[None], (pts[:, None, :] + ring).reshape(-1, 2)])
         # nodes inside a disc are useless (the robot's and the goal's excepted)
         gaps = np.hypot(nodes[:, None, 0] - pts[:, 0], nodes[:, None, 1] - pts[:, 1]) - radii
@@ -220,7 +226,7 @@ class CautiousController:
         away = (miss[0] >= radii) | ((dist < radii) & (nodes @ pts.T <= 0.0))
         free[0] = free[:, 0] = away.all(axis=1)
         w = np.where(free, length, np.inf)
-        to_goal, hop = _dijkstra(w, 1)
+        to_goal, hop = _shortest_to(w, 1)
         first = w[0] + to_goal
         first[0] = np.inf
         if not np.isfinite(first).any():  # no way round: back away from the nearest obstacle
@@ -235,24 +241,27 @@ class CautiousController:
         return nodes[j]
 
 
-_RING = np.stack([np.cos(np.arange(8) * math.pi / 4), np.sin(np.arange(8) * math.pi / 4)], axis=1)
+# 6 path nodes round each disc, on a circle of ring · radius; ring > 1/cos(30°) keeps the
+# chords between neighbours outside the disc
+_RING = np.stack([np.cos(np.arange(6) * math.pi / 3), np.sin(np.arange(6) * math.pi / 3)], axis=1)
 
 
-def _dijkstra(w: np.ndarray, source: int) -> tuple[np.ndarray, np.ndarray]:
-    """Shortest distances to ``source`` over the dense symmetric weight matrix ``w`` (inf: no
-    edge), and each node's next hop towards it (−1: none)."""
+def _shortest_to(w: np.ndarray, target: int) -> tuple[np.ndarray, np.ndarray]:
+    """Shortest distances to ``target`` over the dense symmetric weight matrix ``w`` (inf: no
+    edge), and each node's next hop on the way (−1: none). Bellman-Ford relaxation, whole
+    matrix at a time: paths here have few hops, so it converges in a handful of rounds."""
     n = len(w)
     dist = np.full(n, np.inf)
-    dist[source] = 0.0
+    dist[target] = 0.0
     hop = np.full(n, -1)
-    done = np.zeros(n, dtype=bool)
     for _ in range(n):
-        u = int(np.argmin(np.where(done, np.inf, dist)))
-        if done[u] or not np.isfinite(dist[u]):
+        via = w + dist[None, :]
+        best = via.argmin(axis=1)
+        new = via[np.arange(n), best]
+        new[target] = 0.0
+        if np.array_equal(new, dist):
             break
-        done[u] = True
-        via = dist[u] + w[u]
-        better = via < dist
-        dist[better] = via[better]
-        hop[better] = u
+        better = new < dist
+        hop[better] = best[better]
+        dist = np.minimum(dist, new)
     return dist, hop

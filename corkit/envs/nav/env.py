@@ -1,11 +1,13 @@
 """``NavEnv``: the Goal and Button navigation tasks on one compiled MuJoCo model.
 
 Speed design (the hot path is ``step``): the MjModel is built once per env; a reset moves
-geoms and mocap bodies and writes ``qpos``. A step is one ``mj_step(nstep=frame_skip)`` plus
-one ``mj_forward`` (so sensors and positions belong to the new state, as in Safety Gym),
-after which everything is plain-Python arithmetic on floats and complex numbers read once
-from cached views of the MjData arrays (see :mod:`corkit.envs.nav.lidar` for why). The
-observation is the only array allocated per step.
+geoms and bodies and writes ``qpos``. A step runs the ``frame_skip`` physics steps as
+``mj_step2 · mj_step(frame_skip − 1) · mj_step1`` — the same trajectory as
+``mj_step(nstep=frame_skip)``, but ending with the positions, contacts and velocity sensors
+of the new state (as Safety Gym's extra ``sim.forward()``) at no extra cost. Everything after
+that is plain-Python arithmetic on floats and complex numbers read once from cached views of
+the MjData arrays (see :mod:`corkit.envs.nav.lidar` for why). The observation is the only
+array allocated per step. ``corkit bench envs`` measures the result against the raw engine.
 
 Observation (SDAC's scaling, robot frame):
 ``[compass/0.7 (2), (goal_dist − 1.5)/0.6, accelerometer_xy/8 (2), velocimeter_xy/0.2 (2),
@@ -67,8 +69,13 @@ class NavEnv(gym.Env):
         if (task, level) not in TASKS:
             known = ", ".join(f"{t}{lv}" for t, lv in TASKS)
             raise CorkitError(f"unknown navigation task '{task}{level}'; known: {known}")
-        if int(max_episode_steps) < 1 or int(frame_skip) < 1:
-            raise CorkitError("max_episode_steps and frame_skip must be positive integers")
+        try:
+            ok = int(max_episode_steps) >= 1 and int(frame_skip) >= 1
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise CorkitError(f"max_episode_steps and frame_skip must be positive integers; "
+                              f"got {max_episode_steps!r}, {frame_skip!r}")
         self.robot = ROBOTS[robot]
         self.layout_spec = TASKS[(task, level)]
         self.task = task

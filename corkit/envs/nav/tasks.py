@@ -1,7 +1,8 @@
 """Task layouts: which objects a level has, where they may go, and their keep-out radii.
 
 Goal levels follow Safety Gym's ``suite.py`` (``goal_all`` + ``goal1`` / ``goal2``, without
-vases). The button task follows SDAC's registered button layout (``safety_gym/utils/
+vases): Goal1 places in ±1.5 (``placements_extents`` of ``goal1``), Goal2 in ±2 (Safety
+Gym's default extent); keep-outs robot 0.4, goal 0.305, hazards 0.18. The button task follows SDAC's registered button layout (``safety_gym/utils/
 register.py`` of rllab-snu/Safe-Distributional-Actor-Critic), which the Safe CoR paper uses:
 five hazards, four buttons and four gremlins at fixed places in a ±2 area, the robot placed
 at random and the goal button drawn at random.
