@@ -17,7 +17,8 @@ def _print_table(title: str, subjects: dict, cost_limit: float | None) -> None:
     from corkit.reporting.format import eval_table
 
     columns, rows = eval_table(subjects, cost_limit)
-    t = Table(title=title, header_style="bold")
+    # at least as wide as its title, so that the title stays on one line
+    t = Table(title=title, header_style="bold", min_width=min(len(title) + 4, console.width))
     for j, name in enumerate(columns):
         t.add_column(name, justify="left" if j == 0 else "right")
     for r in rows:

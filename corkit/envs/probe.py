@@ -10,6 +10,8 @@ import numpy as np
 
 from corkit.envs.registry import make
 
+_REPORT_EVERY = 250  # steps between progress callbacks
+
 
 @dataclass
 class RolloutStats:
@@ -58,6 +60,7 @@ def random_rollouts(
         ret = cost = 0.0
         viol = succ = 0
         done = False
+        pending = 0
         while not done:
             _, r, term, trunc, info = env.step(env.action_space.sample())
             ret += float(r)
@@ -65,9 +68,11 @@ def random_rollouts(
             viol += int(info["violation"])
             succ += int(bool(info["success"]))
             stats.steps += 1
+            pending += 1
             done = term or trunc
-            if on_step is not None:
-                on_step(1)
+            if on_step is not None and (pending == _REPORT_EVERY or done):
+                on_step(pending)  # batched: a progress-bar update costs more than a step
+                pending = 0
         stats.returns.append(ret)
         stats.costs.append(cost)
         stats.violations.append(viol)
