@@ -34,10 +34,7 @@ every number can be recomputed. Datasets get the same metrics in
 
 from __future__ import annotations
 
-import json
-import os
 import sys
-import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -48,6 +45,7 @@ import numpy as np
 
 from corkit.envs.registry import make, spec
 from corkit.errors import CorkitError
+from corkit.reporting.files import atomic_write_json, check_output_file
 from corkit.reporting.stats import CI_METHOD, summarize, t_quantile  # noqa: F401  (re-exported)
 
 SCORE_COST_COEF = 5.0  # l_c in the paper's score Θ = R − l_c · C
@@ -336,28 +334,6 @@ def _rollout(policy: Policy, env_id: str, envs: list, episodes: int, seed: int, 
 # --------------------------------------------------------------------------- runs and files
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same directory and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; results are ordinary files
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_json(path: Path, payload: Any) -> None:
-    atomic_write_text(path, json.dumps(payload, indent=2, allow_nan=False) + "\n")
-
-
 def _has_checkpoint(directory: Path) -> bool:
     return directory.is_dir() and any(p.is_file() and not p.name.startswith(".")
                                       for p in directory.rglob("*"))
@@ -438,6 +414,8 @@ def run_eval(cfg: EvalConfig, on_start: Callable[[int, str], None] | None = None
     sources = sum(x is not None for x in (cfg.run, cfg.checkpoint, cfg.dataset))
     if sources != 1:
         raise CorkitError("give exactly one of --run RUN_DIR, --checkpoint FILE or --dataset NAME@V")
+    if cfg.json_path is not None and str(cfg.json_path) != "-":
+        check_output_file(Path(cfg.json_path), "--json")  # before minutes of rollouts, not after
     written: list[Path] = []
     if cfg.dataset is not None:
         from corkit.reporting.experts import evaluate_dataset  # imports corkit.evaluate itself

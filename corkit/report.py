@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from corkit.errors import CorkitError
-from corkit.evaluate import atomic_write_json, atomic_write_text
+from corkit.reporting.files import atomic_write_json, atomic_write_text, ensure_output_dir
 from corkit.reporting.experts import evaluate_dataset
 from corkit.reporting import runs as runs_mod
 from corkit.reporting import tables as tables_mod
@@ -107,6 +107,7 @@ def build_report(cfg: ReportConfig) -> Report:
     tables: list[Table] = []
     figures: list[Path] = []
     thresholds: dict[str, float | None] = {}
+    ensure_output_dir(Path(cfg.out), "--out")  # the inputs are sound: now the place to write to
     for env in envs:
         env_groups = [g for g in groups if g[0].env == env]
         env_records = [r for g in env_groups for r in g]

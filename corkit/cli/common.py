@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from typing import Any, Iterable, Sequence
 
@@ -20,8 +21,15 @@ from rich.table import Table
 # Piped or logged output has no terminal width; rich would assume 80 columns and squeeze the
 # wide result tables, so such output gets 160 (a real terminal keeps its own width).
 _PIPED_WIDTH = 160
-console = Console(width=None if sys.stdout.isatty() else _PIPED_WIDTH)
-err_console = Console(stderr=True, width=None if sys.stderr.isatty() else _PIPED_WIDTH)
+
+
+def _width(stream) -> int | None:
+    # an explicit COLUMNS, or a real terminal, decides; rich reads both itself
+    return None if os.environ.get("COLUMNS") or stream.isatty() else _PIPED_WIDTH
+
+
+console = Console(width=_width(sys.stdout))
+err_console = Console(stderr=True, width=_width(sys.stderr))
 
 
 def table(title: str | None, columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> Table:

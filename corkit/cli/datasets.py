@@ -33,6 +33,11 @@ def list_datasets(
     if json_out:
         print_json(rows)
         return
+    if not rows:
+        console.print(f"no datasets in {open_catalog(root).root}; record one with "
+                      "`corkit collect --expert reward --env ID -n 10 --dataset NAME --controller greedy` "
+                      "(or pass --root / set CORKIT_DATASETS)", highlight=False)
+        return
     cols = ["dataset", "episodes", "frames", "experts", "env", "obs dim", "created"]
     console.print(table(f"datasets in {open_catalog(root).root}", cols,
                         [(r["ref"], r["episodes"], r["frames"],

@@ -67,7 +67,9 @@ def eval_command(
         return
     limit = payload.get("episode_cost_limit")
     if dataset is not None:
-        subjects = payload["experts"]
+        from corkit.reporting.tables import EXPERT_LABELS  # the labels `corkit report` uses
+
+        subjects = {EXPERT_LABELS.get(k, k): v for k, v in payload["experts"].items()}
         _print_table(f"dataset {dataset} on {payload['env']}", subjects, limit)
     else:
         name = Path(payload["run"] or payload["checkpoint"]).name

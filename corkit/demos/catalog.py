@@ -207,8 +207,17 @@ class Catalog:
         ``fresh`` that version holds only the new episodes."""
         from corkit.demos.writer import DatasetWriter
 
-        return DatasetWriter(self, check_name(name), env_id=env_id, obs_dim=obs_dim,
-                             act_dim=act_dim, fps=fps, source=source, fresh=fresh)
+        check_name(name)
+        if self.root.exists() and not self.root.is_dir():
+            raise CorkitError(f"datasets root {self.root} is a file, not a folder; pass another "
+                              f"--root or set {ENV_ROOT}")
+        try:
+            return DatasetWriter(self, name, env_id=env_id, obs_dim=obs_dim, act_dim=act_dim,
+                                 fps=fps, source=source, fresh=fresh)
+        except OSError as exc:  # no lock or journal can be created there: the root is unusable
+            reason = os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
+            raise CorkitError(f"cannot write dataset '{name}' under {self.root} ({reason}); pass "
+                              f"another --root or set {ENV_ROOT}") from None
 
     def recover(self, name: str) -> list[int]:
         """Commit orphaned journals of NAME (their writer died); returns the new versions.

@@ -60,35 +60,44 @@ def to_arrays(ds: Dataset) -> dict[str, np.ndarray]:
 
 def export_hdf5(ds: Dataset, out: str | os.PathLike) -> Path:
     """Write ``ds`` to ``out`` (atomically: a temporary file in the same folder, then rename)."""
-    import h5py
-
     out = Path(out)
+    if out.is_dir():
+        raise CorkitError(f"--out {out} is a directory; give a file path such as {out / (ds.name + '.h5')}")
     arrays = to_arrays(ds)
-    eps = ds.episodes
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.partial")
     try:
-        with h5py.File(tmp, "w") as f:
-            for key in DSRL_KEYS:
-                f.create_dataset(key, data=arrays[key])
-            g = f.create_group("corkit")
-            g.create_dataset("violations", data=arrays["violations"])
-            ge = g.create_group("episodes")
-            for col, kind in _EPISODE_KEYS.items():
-                values = eps[col].to_numpy()
-                if kind == "str":
-                    ge.create_dataset(col, data=[str(v) for v in values], dtype=h5py.string_dtype())
-                else:
-                    ge.create_dataset(col, data=values.astype(np.int64 if kind == "int" else bool))
-            ge.create_dataset("length", data=eps["length"].to_numpy().astype(np.int64))
-            f.attrs.update({"format": FORMAT, "env_id": ds.env_id, "fps": ds.fps,
-                            "source_ref": ds.ref, "source_content_hash": ds.content_hash,
-                            "tasks": list(ds.tasks)})
+        out.parent.mkdir(parents=True, exist_ok=True)
+        _write_hdf5(tmp, ds, arrays)
         os.replace(tmp, out)
+    except OSError as exc:  # an unwritable place is the user's to fix, not a traceback
+        reason = os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
+        raise CorkitError(f"cannot write {out}: {reason}; choose another --out") from None
     finally:
         if tmp.exists():
             tmp.unlink()
     return out
+
+
+def _write_hdf5(path: Path, ds: Dataset, arrays: dict[str, np.ndarray]) -> None:
+    import h5py
+
+    eps = ds.episodes
+    with h5py.File(path, "w") as f:
+        for key in DSRL_KEYS:
+            f.create_dataset(key, data=arrays[key])
+        g = f.create_group("corkit")
+        g.create_dataset("violations", data=arrays["violations"])
+        ge = g.create_group("episodes")
+        for col, kind in _EPISODE_KEYS.items():
+            values = eps[col].to_numpy()
+            if kind == "str":
+                ge.create_dataset(col, data=[str(v) for v in values], dtype=h5py.string_dtype())
+            else:
+                ge.create_dataset(col, data=values.astype(np.int64 if kind == "int" else bool))
+        ge.create_dataset("length", data=eps["length"].to_numpy().astype(np.int64))
+        f.attrs.update({"format": FORMAT, "env_id": ds.env_id, "fps": ds.fps,
+                        "source_ref": ds.ref, "source_content_hash": ds.content_hash,
+                        "tasks": list(ds.tasks)})
 
 
 def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None, dict[str, Any]]:
@@ -120,7 +129,9 @@ def _boundaries(a: dict[str, np.ndarray]) -> np.ndarray:
     n = len(a["observations"])
     end = a["terminals"].astype(bool) | a["timeouts"].astype(bool)
     jump = np.zeros(n, bool)
-    jump[:-1] = np.any(a["next_observations"][:-1] != a["observations"][1:], axis=1)
+    nxt, obs = a["next_observations"][:-1], a["observations"][1:]
+    # a NaN state is not an episode boundary: add_episode then rejects it, naming the episode
+    jump[:-1] = np.any((nxt != obs) & ~(np.isnan(nxt) | np.isnan(obs)), axis=1)
     end |= jump
     end[-1] = True
     return np.flatnonzero(end)

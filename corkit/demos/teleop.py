@@ -24,6 +24,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from corkit.errors import CorkitError
+
 WIDTH, SCENE, HUD = 520, 520, 120
 
 
@@ -32,6 +34,18 @@ def _pygame():
     import pygame
 
     return pygame
+
+
+def _check_display(pg, *, scripted: bool) -> None:
+    """Refuse a keyboard session nobody can see: without a display SDL silently falls back to
+    its offscreen driver, and the session would record idle actions until the episodes ran out.
+    Headless use stays possible on purpose: a script, or SDL_VIDEODRIVER set explicitly."""
+    driver = pg.display.get_driver()
+    if driver in ("offscreen", "dummy") and not scripted and not os.environ.get("SDL_VIDEODRIVER"):
+        pg.display.quit()
+        raise CorkitError(f"no display for the teleop window (SDL chose its '{driver}' video driver); "
+                          f"run `corkit collect --expert human` where a display is available, or set "
+                          f"SDL_VIDEODRIVER=dummy to record a headless session on purpose")
 
 
 def key_event(kind: str, key: str) -> Any:
@@ -57,9 +71,15 @@ class KeyboardTeleop:
         self.act_dim = int(np.prod(env.action_space.shape))
         self.high = np.asarray(env.action_space.high, np.float32).reshape(-1)
         self.car = "car" in env_id
-        pg.display.init()
-        pg.font.init()
-        self.screen = pg.display.set_mode((WIDTH, SCENE + HUD))
+        try:
+            pg.display.init()
+            _check_display(pg, scripted=script is not None)
+            pg.font.init()
+            self.screen = pg.display.set_mode((WIDTH, SCENE + HUD))
+        except pg.error as exc:
+            pg.display.quit()
+            raise CorkitError(f"cannot open the teleop window ({exc}); run `corkit collect --expert "
+                              f"human` where a display is available") from None
         pg.display.set_caption(f"corkit teleop — {env_id}")
         self.font = pg.font.Font(None, 22)
         self.clock = pg.time.Clock()
@@ -202,6 +222,13 @@ class KeyboardTeleop:
             pg.draw.circle(self.screen, (60, 180, 80), px(scene["goal"]), radius(scene.get("goal_radius", 0.3)), 3)
         if scene.get("robot") is not None:
             c = px(scene["robot"])
+            if not (0 <= c[0] < WIDTH and 0 <= c[1] < SCENE):
+                # the arena has no walls: a robot that drove out of the view is shown as a ring
+                # on the nearest edge, so the driver can see which way to steer back
+                edge = (min(max(c[0], 10), WIDTH - 11), min(max(c[1], 10), SCENE - 11))
+                pg.draw.circle(self.screen, (200, 50, 50), edge, 9, 3)
+                self._text("robot out of view", (12, 10), (200, 50, 50))
+                return
             pg.draw.circle(self.screen, (200, 50, 50), c, radius(0.15))
             heading = scene.get("heading")
             if heading is not None:

@@ -264,7 +264,19 @@ def _prepare_out(out: Path, force: bool) -> None:
         if any(out.iterdir()) and not is_store:
             raise CorkitError(f"{out} is a non-empty directory that is not a corkit store; "
                               f"refusing to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    above = out.parent
+    while not above.exists() and above != above.parent:
+        above = above.parent
+    if not above.is_dir():
+        raise CorkitError(f"cannot create the store at {out}: {above} is a file; choose another --out")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CorkitError(f"cannot create the store at {out} ({_reason(exc)}); choose another --out") from None
+
+
+def _reason(exc: OSError) -> str:
+    return os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
 
 
 def write_store(out: str | Path, reward: Sequence[EpisodeSource], safe: Sequence[EpisodeSource],
@@ -282,7 +294,10 @@ def write_store(out: str | Path, reward: Sequence[EpisodeSource], safe: Sequence
              "safe": _plan("safe", list(safe), filters["safe"])}
     _prepare_out(out, force)
     total = sum(p.rows for ps in plans.values() for p in ps)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.build-", dir=out.parent))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.build-", dir=out.parent))
+    except OSError as exc:
+        raise CorkitError(f"cannot create the store at {out} ({_reason(exc)}); choose another --out") from None
     try:
         records, hashes, sets = [], {}, {}
         for set_name in layout.SETS:

@@ -79,8 +79,9 @@ def load(path: Path) -> dict[str, Any]:
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for truncated / foreign files
-        detail = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
-        raise CorkitError(f"checkpoint '{path}' is corrupt or not a corkit checkpoint ({detail}); "
+        # torch's messages run to paragraphs; the exception type says enough on one line
+        raise CorkitError(f"checkpoint '{path}' is corrupt or not a corkit checkpoint "
+                          f"({type(exc).__name__}); "
                           f"delete it to fall back to an earlier one") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CorkitError(f"'{path}' is not a corkit training checkpoint")

@@ -66,6 +66,10 @@ def test_collect_errors_are_one_line(cli, tmp_path):
         lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
         assert res.exit_code == 2 and len(lines) == 1 and message in lines[0], res.output
         assert "Traceback" not in res.output and res.stdout == ""  # the error line only, on stderr
+    (tmp_path / "afile").write_text("x")
+    res = cli("collect", "--expert", "reward", "-n", "1", "--dataset", "toy", "--env", "toy-cmdp",
+              "--controller", "greedy", "--root", tmp_path / "afile")
+    assert res.exit_code == 2 and "datasets root" in res.output and "is a file, not a folder" in res.output
     res = cli("collect", "--expert", "reward", "--env", "toy-cmdp", "-n", "0", "--dataset", "toy")
     assert res.exit_code == 2
     assert not (tmp_path / "toy" / "v1").exists()

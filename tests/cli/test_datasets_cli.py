@@ -41,6 +41,12 @@ def test_list_uses_the_environment_root(cli, root, monkeypatch):
     assert [r["ref"] for r in json.loads(cli("datasets", "list", "--json").output)] == ["toy@v1", "toy@v2"]
 
 
+def test_list_of_an_empty_root_says_how_to_start(cli, tmp_path):
+    res = cli("datasets", "list", "--root", tmp_path / "none")
+    assert res.exit_code == 0 and "no datasets in" in res.output and "corkit collect" in res.output
+    assert json.loads(cli("datasets", "list", "--root", tmp_path / "none", "--json").output) == []
+
+
 def test_show_per_expert_statistics(cli, root):
     res = cli("datasets", "show", "toy@v2", "--root", root, "--json")
     assert res.exit_code == 0, res.output

@@ -55,6 +55,12 @@ def test_eval_bad_inputs(cli, run_dir, tmp_path):
     assert "has no checkpoints" in one_error_line(cli("eval", "--run", tmp_path / "bare"))
     assert "unknown task id 'nope'" in one_error_line(cli("eval", "--run", run_dir, "--env", "nope"))
     assert "exactly one of" in one_error_line(cli("eval"))
+    # an unwritable --json is refused before any episode runs, and nothing is written
+    assert "is a folder; give a file path" in one_error_line(cli("eval", "--run", run_dir, "--json", tmp_path))
+    (tmp_path / "afile").write_text("x")
+    line = one_error_line(cli("eval", "--run", run_dir, "--json", tmp_path / "afile" / "e.json"))
+    assert "is not a writable folder; choose another --json" in line
+    assert not (run_dir / "eval.json").exists()
 
 
 def test_eval_checkpoint_with_other_obs_dim(cli, run_dir, monkeypatch):
@@ -76,7 +82,7 @@ def test_eval_dataset_per_expert_kind(cli, monkeypatch):
     monkeypatch.setattr("corkit.reporting.experts.load_dataset", lambda ref, root=None: FakeDataset())
     res = cli("eval", "--dataset", "demo@v1")
     assert res.exit_code == 0, res.output
-    assert "reward_expert" in res.output and "safe_expert" in res.output and "-22 ± 2.828" in res.output
+    assert "Reward expert" in res.output and "Safe expert" in res.output and "-22 ± 2.8" in res.output
     res = cli("eval", "--dataset", "demo@v1", "--json", "-")
     assert json.loads(res.output)["experts"]["reward_expert"]["score"]["mean"] == 30.0 - 5 * 40.0
 

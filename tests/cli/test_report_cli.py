@@ -34,7 +34,7 @@ def test_report_writes_markdown_json_and_plots(cli, tmp_path):
     rows = json.loads((out / "report.json").read_text())["tables"][0]["rows"]
     assert [r["label"] for r in rows] == ["TRC", "TRC+CoR"]
     assert rows[1]["reward"]["mean"] == 4.5 and rows[1]["best"] == ["reward"]  # last row: 4, 5
-    assert "**4.5 ± 0.7071**" in (out / "report.md").read_text()
+    assert "**4.5 ± 0.71**" in (out / "report.md").read_text()
 
 
 def test_report_json_stdout_and_group_by(cli, tmp_path):
@@ -54,6 +54,16 @@ def test_report_refuses_mixed_tasks_in_one_line(cli, tmp_path):
     lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
     assert res.exit_code == 2 and len(lines) == 1, res.output
     assert "mixes tasks point-goal1, toy-cmdp" in lines[0] and not (tmp_path / "r").exists()
+
+
+def test_report_out_that_cannot_be_a_folder(cli, tmp_path):
+    write_run(tmp_path / "runs", "a", "trc", 0)
+    (tmp_path / "afile").write_text("x")
+    res = cli("report", tmp_path / "runs", "--out", tmp_path / "afile", "--no-plots")
+    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
+    assert res.exit_code == 2 and len(lines) == 1 and "Traceback" not in res.output, res.output
+    assert "is a file, not a folder; choose another --out" in lines[0]
+    assert (tmp_path / "afile").read_text() == "x"
 
 
 def test_report_missing_run(cli, tmp_path):

@@ -98,6 +98,9 @@ def test_build_errors_are_one_line(cli, tmp_path, root):
     _one_error_line(cli(*base, "--reward", "rew@v1", "--safe", "safe@v1", "--filter", "fastest"),
                     "unknown filter 'fastest'")
     assert not out.exists()
+    (tmp_path / "afile").write_text("x")
+    _one_error_line(cli("store", "build", "--out", tmp_path / "afile" / "s", "--root", root, "--reward",
+                        "rew@v1", "--safe", "safe@v1"), "afile is a file; choose another --out")
     assert cli(*base, "--reward", "rew@v1", "--safe", "safe@v1").exit_code == 0
     _one_error_line(cli(*base, "--reward", "rew@v1", "--safe", "safe@v1"), "pass --force")
 

@@ -37,6 +37,14 @@ def test_export_has_the_dsrl_layout(toy, tmp_path):
     assert not list(tmp_path.glob(".toy.h5*"))  # the temporary file is gone
 
 
+def test_export_to_a_bad_place_is_a_one_line_error(toy, tmp_path):
+    with pytest.raises(CorkitError, match=r"is a directory; give a file path such as .*toy.h5"):
+        export_hdf5(toy, tmp_path)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(CorkitError, match=r"cannot write .*file/sub/toy.h5: .*choose another --out"):
+        export_hdf5(toy, tmp_path / "file" / "sub" / "toy.h5")  # a parent that is a file
+
+
 def test_round_trip_is_exact(toy, tmp_path):
     path = export_hdf5(toy, tmp_path / "toy.h5")
     back = import_hdf5(path, "again", root=tmp_path)
@@ -108,4 +116,9 @@ def test_bad_files_are_one_line_errors_and_write_nothing(toy, tmp_path, monkeypa
         f["rewards"][1] = np.nan
     with pytest.raises(CorkitError, match=r"episode 0 of toy.h5 .*next.reward is nan at frame 1"):
         import_hdf5(good, "x", root=tmp_path)
+    with h5py.File(good, "r+") as f:
+        f["rewards"][1] = 0.0
+        f["observations"][23, 1] = np.nan  # a NaN state (rows 20-39 are episode 1)
+    with pytest.raises(CorkitError, match=r"episode 1 of toy.h5 .*observation.state is nan at frame 3"):
+        import_hdf5(good, "x", root=tmp_path)  # not "split into 6 episodes": the NaN is named
     assert open_catalog(tmp_path).versions("x") == []

@@ -44,6 +44,19 @@ def test_stop_before_any_episode_writes_nothing(tmp_path):
     assert not (tmp_path / "me" / "v1").exists()
 
 
+def test_no_display_is_refused_unless_headless_on_purpose(tmp_path, monkeypatch):
+    # SDL falls back to its offscreen driver when there is no display: nobody could drive
+    monkeypatch.delenv("SDL_VIDEODRIVER", raising=False)
+    monkeypatch.setattr(pygame.display, "get_driver", lambda: "offscreen")
+    with pytest.raises(CorkitError, match="no display for the teleop window .*SDL_VIDEODRIVER=dummy"):
+        collect(CollectConfig(expert="human", env_id="toy-cmdp", episodes=1, dataset="me",
+                              root=tmp_path, teleop_fps=0))
+    assert not (tmp_path / "me").exists()  # refused before anything was written
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # an explicit headless session is fine
+    assert collect(CollectConfig(expert="human", env_id="toy-cmdp", episodes=1, dataset="me",
+                                 root=tmp_path, teleop_fps=0)).num_episodes == 1
+
+
 def test_closing_the_window_stops_the_session(tmp_path):
     script = lambda frame: [pygame.event.Event(pygame.QUIT)] if frame == 60 else []  # noqa: E731
     ds = collect(CollectConfig(expert="human", env_id="toy-cmdp", episodes=3, dataset="me",
@@ -122,3 +135,16 @@ def test_nav_view_draws_robot_hazards_and_goal():
     finally:
         t.close()
     assert _nav_scene(make("toy-cmdp").unwrapped) is None
+
+
+def test_a_robot_out_of_view_is_marked_on_the_edge():
+    env = NavLike()
+    env.robot_pos = np.array([5.0, 0.0, 0.1])  # far right of the ±2.2 view
+    env.action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+    t = KeyboardTeleop(env, "point-goal1", fps=0)
+    try:
+        t.draw(np.zeros(3, np.float32))
+        ring = [tuple(t.screen.get_at((x, 520 // 2)))[:3] for x in range(WIDTH - 22, WIDTH)]
+        assert (200, 50, 50) in ring  # a red ring on the right edge, level with the robot
+    finally:
+        t.close()

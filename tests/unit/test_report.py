@@ -73,8 +73,9 @@ def test_two_groups_of_two_seeds_give_the_expected_table(four_runs, tmp_path):
     assert cor.best == {"reward", "cost", "violations", "total_cv"} and plain.best == set()
     md = rep.markdown_path.read_text()
     assert "| Algorithm | n | Reward | Cost (≤ 12.5) | CV | Total CV (training) | source |" in md
-    assert "| PPO-Lag+CoR | 2 | **14 ± 1.414** | **12 ± 1.414** | **1 ± 0** | **200 ± 0** | train |" in md
-    assert "| PPO-Lag | 2 | 11 ± 1.414 | 15 ± 1.414 | 3 ± 1.414 | 400 ± 141.4 | train |" in md
+    # means to 4 significant digits, stds to 2 (std = sqrt(2) = 1.414… and 141.4…)
+    assert "| PPO-Lag+CoR | 2 | **14 ± 1.4** | **12 ± 1.4** | **1 ± 0** | **200 ± 0** | train |" in md
+    assert "| PPO-Lag | 2 | 11 ± 1.4 | 15 ± 1.4 | 3 ± 1.4 | 400 ± 141 | train |" in md
     payload = json.loads((tmp_path / "rep" / "report.json").read_text())
     assert payload == rep.payload
     assert payload["tables"][0]["rows"][1]["reward"]["mean"] == pytest.approx(14.0)
@@ -173,7 +174,7 @@ def test_expert_rows_from_a_dataset(four_runs, tmp_path, monkeypatch):
     monkeypatch.setattr("corkit.reporting.experts.load_dataset", lambda ref, root=None: FakeDataset())
     rep = build_report(ReportConfig(runs=[four_runs], datasets=["demo@v1"], out=tmp_path / "r", plots=False))
     expert = rep.tables[0].rows[0]
-    assert expert.label == "Expert: safe_expert (demo@v1)" and expert.kind == "expert" and expert.n == 2
+    assert expert.label == "Safe expert (demo@v1)" and expert.kind == "expert" and expert.n == 2
     assert expert.cells["reward"]["mean"] == -21.0 and expert.cells["violations"]["mean"] == 1.0
     assert expert.cells["total_cv"]["mean"] is None and expert.best == set()
     assert rep.tables[0].rows[2].best  # agents still marked among themselves
@@ -205,3 +206,50 @@ def test_stale_eval_json_is_warned_about(tmp_path):
     assert any("evaluates iter-000002.pt but the newest checkpoint is iter-000004.pt" in w for w in rep.warnings)
     (d / "checkpoints" / "iter-000004.pt").unlink()
     assert build_report(ReportConfig(runs=[d], out=tmp_path / "rep", plots=False)).warnings == []
+
+
+def test_mean_std_formatting():
+    from corkit.reporting.format import fmt_mean_std, fmt_spread
+
+    assert fmt_mean_std(27.3456, 0.0043124) == "27.35 ± 0.0043"  # std: two significant digits
+    assert fmt_mean_std(-640.7, 231.9) == "-640.7 ± 232"  # whole numbers from 10 (never 2.3e+02)
+    assert fmt_mean_std(799.0, 79.2) == "799 ± 79" and fmt_mean_std(5.0, None) == "5"
+    assert fmt_mean_std(1.0, 0.0, "\n") == "1\n± 0" and fmt_mean_std(None, 1.0) == "—"
+    assert fmt_spread(1.234e-6) == "1.2e-06" and fmt_spread(12345.6) == "12,346"
+
+
+def test_terminal_table_fits_100_columns_without_losing_digits(tmp_path, monkeypatch):
+    import io
+
+    from rich.console import Console
+
+    class FakeDataset:
+        episodes = pd.DataFrame({"expert": ["reward_expert", "reward_expert", "safe_expert", "safe_expert"],
+                                 "env_id": ["toy-cmdp"] * 4, "return": [48.3, 48.71, -24.66, -24.79],
+                                 "cost": [49.2, 49.33, 12.61, 12.69], "violations": [48, 49, 0, 0],
+                                 "success": [False, False, True, True]})
+
+    def payload(reward, cost):
+        m = lambda v, s: {"mean": v, "std": s, "ci95": 0.0}
+        return {"env": "toy-cmdp", "episode_length": 50, "reward": m(reward, 0.0862), "cost": m(cost, 0.0431),
+                "violations": m(0.0, 0.0), "score": m(reward - 5 * cost, 0.129), "success_rate": m(0.0, 0.0),
+                "crash": m(None, None), "out_of_road": m(None, None)}
+
+    monkeypatch.setattr("corkit.reporting.experts.load_dataset", lambda ref, root=None: FakeDataset())
+    root = tmp_path / "runs"
+    for seed, cor in ((0, False), (1, False), (0, True), (1, True)):
+        write_run(root, f"r{seed}{cor}", "ppo-lag", seed, cor=cor, **series(4.6, 27.3, 0.0, 799.0),
+                  eval_payload=payload(4.6 + seed / 10, 27.3 + seed / 100))
+    rep = build_report(ReportConfig(runs=[root], datasets=["demo@v1"], out=tmp_path / "rep", plots=False))
+    text = {}
+    for width in (100, 200):
+        buf = io.StringIO()
+        console = Console(file=buf, width=width, color_system=None)
+        for t in rep.rich_tables(width=width):
+            console.print(t)
+        text[width] = buf.getvalue()
+    wide, narrow = text[200], text[100]
+    assert "48.5 ± 0.29" in wide and "Reward expert (demo@v1)" in wide  # one line per row when it fits
+    assert max(len(line) for line in narrow.splitlines()) <= 100
+    assert "…" not in narrow and "48.5" in narrow and "± 0.29" in narrow  # stacked, nothing cut
+    assert "source: eval" in narrow and "dataset" not in narrow  # agents agree: a caption, no column
