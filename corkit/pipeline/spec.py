@@ -1,0 +1,205 @@
+"""Pipeline files: parsing, variables, matrices, overrides, validation and run order."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+from corkit.errors import CorkitError
+from corkit.pipeline.commands import CommandTable, as_list, walk
+
+_VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_-]*)\}")
+_RESERVED = {"command", "needs", "args", "matrix"}
+
+
+@dataclass
+class Stage:
+    name: str
+    command: str  # e.g. "collect", "store build", "train"
+    options: dict[str, Any]
+    args: list[Any] = field(default_factory=list)
+    needs: list[str] = field(default_factory=list)  # every upstream stage, refs and explicit
+
+    def refs(self) -> list[str]:
+        return [v[1:] for v in walk(list(self.options.values()) + self.args)
+                if isinstance(v, str) and v.startswith("@")]
+
+
+@dataclass
+class Pipeline:
+    name: str
+    path: Path
+    root: Path
+    stages: dict[str, Stage]  # in file order
+    order: list[str]  # dependency order
+
+    def downstream(self, name: str) -> list[str]:
+        """``name`` and every stage that depends on it, in run order."""
+        hit = {name}
+        for s in self.order:
+            if any(n in hit for n in self.stages[s].needs):
+                hit.add(s)
+        return [s for s in self.order if s in hit]
+
+
+def load(path: str | Path, *, scale: float = 1.0, overrides: Iterable[str] = (),
+         commands: CommandTable | None = None) -> Pipeline:
+    """Parse, substitute, validate and order a pipeline file. Raises CorkitError on any problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise CorkitError(f"pipeline file '{path}' not found")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise CorkitError(f"{path}: invalid TOML: {exc}") from None
+    head = doc.get("pipeline", {})
+    name = str(head.get("name", path.stem))
+    raw_stages = doc.get("stages")
+    if not isinstance(raw_stages, dict) or not raw_stages:
+        raise CorkitError(f"{path}: no [stages.NAME] tables")
+    variables = {"name": name, **{k: str(v) for k, v in doc.get("vars", {}).items()}}
+    variables["root"] = _substitute(str(head.get("root", f".corkit/{name}")), variables, f"{path}: root")
+    unknown_top = set(doc) - {"pipeline", "stages", "vars"}
+    if unknown_top:
+        raise CorkitError(f"{path}: unknown table(s) {sorted(unknown_top)}; expected pipeline, vars, stages")
+
+    stages: dict[str, Stage] = {}
+    for sname, combo, body in _expand_matrices(raw_stages, path):
+        if not isinstance(body, dict) or "command" not in body:
+            raise CorkitError(f"{path}: stage '{sname}' needs a 'command' (e.g. command = \"collect\")")
+        local = {**variables, **{k: str(v) for k, v in combo.items()}}
+        opts = {k: _substitute(v, local, f"stage '{sname}' option '{k}'")
+                for k, v in body.items() if k not in _RESERVED}
+        args = [_substitute(v, local, f"stage '{sname}' args") for v in as_list(body.get("args", []))]
+        stages[sname] = Stage(sname, str(body["command"]), opts, args, list(as_list(body.get("needs", []))))
+
+    _apply_scale(stages, float(scale), [str(k) for k in head.get("scale", [])])
+    _apply_overrides(stages, overrides)
+    for st in stages.values():
+        for dep in st.refs() + st.needs:
+            if dep not in stages:
+                raise CorkitError(f"stage '{st.name}' refers to unknown stage '{dep}'; "
+                                  f"known: {', '.join(stages)}")
+        st.needs = list(dict.fromkeys(st.needs + st.refs()))
+    order = _toposort(stages)
+    table = commands or CommandTable.corkit()
+    for st in stages.values():
+        table.validate(st)
+    return Pipeline(name, path, Path(variables["root"]), stages, order)
+
+
+def _expand_matrices(raw: dict[str, Any], path: Path) -> list[tuple[str, dict[str, Any], dict[str, Any]]]:
+    """Expand ``matrix = {seed = [0, 1]}`` stages into ``NAME[seed=0]``, ``NAME[seed=1]``.
+
+    Matrix values become ``${seed}`` variables of that expansion. A reference ``@NAME`` to a
+    matrix stage (in options, args or needs) means the expansion with the same values of the
+    matrix keys both stages share, or the list of all expansions when they share none.
+    """
+    import itertools
+
+    combos: dict[str, list[tuple[str, dict[str, Any]]]] = {}
+    for sname, body in raw.items():
+        matrix = body.get("matrix") if isinstance(body, dict) else None
+        if matrix is None:
+            combos[sname] = [(sname, {})]
+            continue
+        if not isinstance(matrix, dict) or not matrix or not all(isinstance(v, list) and v for v in matrix.values()):
+            raise CorkitError(f"{path}: stage '{sname}': matrix must map names to non-empty lists, "
+                              "e.g. matrix = {seed = [0, 1, 2]}")
+        keys = list(matrix)
+        combos[sname] = [(f"{sname}[{','.join(f'{k}={v}' for k, v in zip(keys, values))}]", dict(zip(keys, values)))
+                         for values in itertools.product(*matrix.values())]
+
+    def pick(ref: str, combo: dict[str, Any]) -> Any:
+        target = ref[1:]
+        if target not in combos or combos[target] == [(target, {})]:
+            return ref
+        shared = [k for k in combo if k in combos[target][0][1]]
+        hits = [f"@{n}" for n, c in combos[target] if all(c[k] == combo[k] for k in shared)]
+        return hits[0] if shared and len(hits) == 1 else hits
+
+    def rewrite(value: Any, combo: dict[str, Any]) -> Any:
+        if isinstance(value, list):
+            out: list = []
+            for v in value:
+                r = rewrite(v, combo)
+                out.extend(r if isinstance(r, list) and not isinstance(v, list) else [r])
+            return out
+        return pick(value, combo) if isinstance(value, str) and value.startswith("@") else value
+
+    expanded = []
+    for sname, body in raw.items():
+        for name, combo in combos[sname]:
+            if not isinstance(body, dict):
+                expanded.append((name, combo, body))
+                continue
+            new = {k: rewrite(v, combo) for k, v in body.items() if k != "matrix"}
+            if "needs" in new:
+                new["needs"] = [n[1:] for n in rewrite([f"@{x}" for x in as_list(body["needs"])], combo)]
+            expanded.append((name, combo, new))
+    return expanded
+
+
+def _substitute(value: Any, variables: dict[str, str], where: str) -> Any:
+    if isinstance(value, list):
+        return [_substitute(v, variables, where) for v in value]
+    if not isinstance(value, str):
+        return value
+
+    def repl(m: re.Match) -> str:
+        if m.group(1) not in variables:
+            raise CorkitError(f"{where}: unknown variable '${{{m.group(1)}}}'; "
+                              f"known: {', '.join(sorted(variables))}")
+        return variables[m.group(1)]
+
+    return _VAR.sub(repl, value)
+
+
+def _apply_scale(stages: dict[str, Stage], scale: float, keys: list[str]) -> None:
+    if scale <= 0:
+        raise CorkitError(f"--scale must be positive, got {scale}")
+    if scale == 1.0:
+        return
+    for st in stages.values():
+        for k in keys:
+            if isinstance(st.options.get(k), int) and not isinstance(st.options[k], bool):
+                st.options[k] = max(1, int(round(st.options[k] * scale)))
+
+
+def _apply_overrides(stages: dict[str, Stage], overrides: Iterable[str]) -> None:
+    for item in overrides:
+        target, eq, raw = item.partition("=")
+        sname, dot, key = target.partition(".")
+        if not eq or not dot or not key:
+            raise CorkitError(f"override '{item}' must look like STAGE.OPTION=VALUE")
+        if sname not in stages:
+            raise CorkitError(f"override '{item}': unknown stage '{sname}'; known: {', '.join(stages)}")
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw  # a bare word is a string
+        stages[sname].options[key] = value
+
+
+def _toposort(stages: dict[str, Stage]) -> list[str]:
+    order: list[str] = []
+    state: dict[str, int] = {}  # 1 = visiting, 2 = done
+
+    def visit(n: str, trail: list[str]) -> None:
+        if state.get(n) == 2:
+            return
+        if state.get(n) == 1:
+            cycle = trail[trail.index(n):] + [n]
+            raise CorkitError(f"pipeline has a cycle: {' -> '.join(cycle)}")
+        state[n] = 1
+        for dep in stages[n].needs:
+            visit(dep, trail + [n])
+        state[n] = 2
+        order.append(n)
+
+    for n in stages:
+        visit(n, [])
+    return order
