@@ -66,6 +66,7 @@ def test_build_show_fit(cli, tmp_path, root):
     own = st.cor(st.reward_states)
     assert rep["sets"][0]["mean"] == pytest.approx(float(own.astype(np.float64).mean()), rel=1e-6)
     assert rep["msd_reward"] == pytest.approx(((A - A.mean(0)) ** 2).sum(1).mean(), rel=1e-12)
+    assert rep["msd_safe"] == pytest.approx(((B - B.mean(0)) ** 2).sum(1).mean(), rel=1e-12)
     assert rep["separated"] is True and rep["alpha"] == 3.0
     res = cli("fit", "--store", out, "--alpha", "2", "--normalize", "standard")
     assert res.exit_code == 0, res.output
