@@ -7,15 +7,14 @@ from rich.markup import escape
 from typer.core import TyperGroup
 
 from corkit import __version__
-from corkit.cli import bench, envs
+from corkit.cli import bench, envs, pipeline
 from corkit.cli import collect as collect_cli
 from corkit.cli import datasets as datasets_cli
-from corkit.cli import pipeline
 from corkit.cli import eval as eval_cli
-from corkit.cli import report as report_cli
-from corkit.cli import train as train_cli
 from corkit.cli import fit as fit_cli
+from corkit.cli import report as report_cli
 from corkit.cli import store as store_cli
+from corkit.cli import train as train_cli
 from corkit.cli.common import err_console
 from corkit.errors import CorkitError
 
@@ -57,16 +56,18 @@ def _root(
     """
 
 
-app.add_typer(envs.app, name="envs")
-app.add_typer(bench.app, name="bench")
-app.command("collect")(collect_cli.collect_command)
-app.add_typer(datasets_cli.app, name="datasets")
-app.add_typer(store_cli.app, name="store")
-app.command("fit")(fit_cli.fit_command)
-app.add_typer(pipeline.app, name="pipeline")
-app.command("eval")(eval_cli.eval_command)
-app.command("report")(report_cli.report_command)
-app.command("train")(train_cli.train_command)
+# Help panels follow the data flow: the stages of a Safe CoR experiment, then the tools.
+STAGES, TOOLS = "Pipeline stages", "Datasets, tasks and tools"
+app.command("collect", rich_help_panel=STAGES)(collect_cli.collect_command)
+app.add_typer(store_cli.app, name="store", rich_help_panel=STAGES)
+app.command("fit", rich_help_panel=STAGES)(fit_cli.fit_command)
+app.command("train", rich_help_panel=STAGES)(train_cli.train_command)
+app.command("eval", rich_help_panel=STAGES)(eval_cli.eval_command)
+app.command("report", rich_help_panel=STAGES)(report_cli.report_command)
+app.add_typer(pipeline.app, name="pipeline", rich_help_panel=TOOLS)
+app.add_typer(datasets_cli.app, name="datasets", rich_help_panel=TOOLS)
+app.add_typer(envs.app, name="envs", rich_help_panel=TOOLS)
+app.add_typer(bench.app, name="bench", rich_help_panel=TOOLS)
 
 
 def main() -> None:

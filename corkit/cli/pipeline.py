@@ -18,7 +18,7 @@ _STYLE = {"pending": "dim", "cached": "cyan", "running": "yellow", "done": "gree
           "skipped": "dim"}
 
 FileArg = typer.Argument(..., help="Pipeline file (TOML), e.g. pipelines/quickstart.toml.")
-ScaleOpt = typer.Option(1.0, "--scale", help="Multiply the budgets the file lists under [pipeline] scale.")
+ScaleOpt = typer.Option(1.0, "--scale", help="Multiply the budgets the file lists under \\[pipeline] scale.")
 SetOpt = typer.Option(None, "--set", help="Override an option: STAGE.OPTION=VALUE (repeatable).")
 
 
