@@ -170,18 +170,22 @@ def _apply_scale(stages: dict[str, Stage], scale: float, keys: list[str]) -> Non
 
 
 def _apply_overrides(stages: dict[str, Stage], overrides: Iterable[str]) -> None:
+    """``STAGE.OPTION=VALUE`` (VALUE in TOML syntax, or a bare word). STAGE may name a matrix
+    stage as a whole (``agent``) or one expansion (``agent[algo=trc,seed=0]``)."""
     for item in overrides:
-        target, eq, raw = item.partition("=")
-        sname, dot, key = target.partition(".")
-        if not eq or not dot or not key:
+        sname, dot, rest = item.partition(".")
+        key, eq, raw = rest.partition("=")
+        if not eq or not dot or not key or not sname:
             raise CorkitError(f"override '{item}' must look like STAGE.OPTION=VALUE")
-        if sname not in stages:
+        targets = [sname] if sname in stages else [n for n in stages if n.startswith(f"{sname}[")]
+        if not targets:
             raise CorkitError(f"override '{item}': unknown stage '{sname}'; known: {', '.join(stages)}")
         try:
             value = tomllib.loads(f"v = {raw}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw  # a bare word is a string
-        stages[sname].options[key] = value
+        for name in targets:
+            stages[name].options[key] = value
 
 
 def _toposort(stages: dict[str, Stage]) -> list[str]:

@@ -320,6 +320,11 @@ def test_matrix_stages_pair_by_shared_keys_and_fan_in(tmp_path):
                                            "sum[seed=1]", "sum[seed=2]", "sum[seed=3]"}
     pl.run(p, commands=t)
     assert [(tmp_path / f"sum{s}.txt").read_text() for s in (1, 2, 3)] == ["11", "12", "13"]
+    # an override names the matrix stage as a whole, or one expansion
+    p = pl.load(f, overrides=["x.value=7", "sum[seed=2].out=elsewhere.txt"], commands=t)
+    assert [p.stages[f"x[seed={s}]"].options["value"] for s in (1, 2, 3)] == [7, 7, 7]
+    assert p.stages["sum[seed=2]"].options["out"] == "elsewhere.txt"
+    assert p.stages["sum[seed=1]"].options["out"].endswith("sum1.txt")
     with pytest.raises(CorkitError, match="matrix must map names to non-empty lists"):
         f.write_text(MATRIX.format(root=tmp_path).replace("seed = [1, 2, 3] }", "seed = [] }", 1))
         pl.load(f, commands=t)
