@@ -28,7 +28,8 @@ def _overview(pipe: pl.Pipeline, results: list[pl.StageResult]):
         st = pipe.stages[r.name]
         status = f"[{_STYLE[r.status]}]{r.status}[/]"
         secs = fmt(round(r.seconds, 1)) if r.status in ("done", "failed") else ""
-        rows.append((r.name, st.command, ", ".join(st.needs) or "-", status, secs, r.output or r.message))
+        rows.append((escape(r.name), st.command, escape(", ".join(st.needs) or "-"), status, secs,
+                     escape(r.output or r.message)))
     return table(f"pipeline {pipe.name}  ({pipe.path})", ["stage", "command", "needs", "status", "s", "output"], rows)
 
 
@@ -67,7 +68,8 @@ def run(
             if r.status != last.get(r.name) and r.status in ("running", "cached", "done", "failed"):
                 style = _STYLE[r.status]
                 extra = f" in {r.seconds:.1f}s" if r.status in ("done", "failed") else ""
-                console.print(f"[{style}]● {r.name}: {r.status}{extra}[/] {r.message}", highlight=False)
+                console.print(f"[{style}]● {escape(r.name)}: {r.status}{extra}[/] {escape(r.message)}",
+                              highlight=False)
             last[r.name] = r.status
 
     try:

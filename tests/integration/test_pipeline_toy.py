@@ -138,3 +138,10 @@ def test_cli_run_and_show(mini, cli):
                                                                      '[stages.fit]\ncommand = "fit"\nalpah = 2'))
     res = cli("pipeline", "run", bad)
     assert res.exit_code == 2 and "unknown option 'alpah' for 'corkit fit'" in res.output
+
+
+def test_cli_shows_matrix_stage_names_verbatim(cli):
+    # rich would read "[algo=trc,seed=0]" as markup and drop it
+    res = cli("pipeline", "show", "pipelines/point-goal.toml")
+    assert res.exit_code == 0, res.output
+    assert "agent-cor[algo=trc,seed=0]" in res.output and "eval[algo=ppo-lag,seed=2]" in res.output
