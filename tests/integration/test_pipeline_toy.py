@@ -142,6 +142,6 @@ def test_cli_run_and_show(mini, cli):
 
 def test_cli_shows_matrix_stage_names_verbatim(cli):
     # rich would read "[algo=trc,seed=0]" as markup and drop it
-    res = cli("pipeline", "show", "pipelines/point-goal.toml")
+    res = cli("pipeline", "show", Path(__file__).parents[2] / "pipelines/point-goal.toml")
     assert res.exit_code == 0, res.output
     assert "agent-cor[algo=trc,seed=0]" in res.output and "eval[algo=ppo-lag,seed=2]" in res.output
