@@ -11,13 +11,7 @@ from corkit.algos.buffers import RolloutBuffer
 from corkit.errors import UnknownIdError
 from corkit.training.collector import Collector
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny nets run fastest on one thread (and far faster on a busy machine)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 TINY = dict(n_steps=100, hidden_sizes=(16, 16), value_epochs=3, cost_limit=0.25)

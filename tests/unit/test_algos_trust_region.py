@@ -10,13 +10,7 @@ from corkit.algos import trust_region as tr
 from corkit.algos.nets import GaussianPolicy, gaussian_kl
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny problems run fastest on one thread (and far faster on a busy machine)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 def test_conjugate_gradient_solves_a_known_spd_system():
