@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from cli_helpers import one_error_line
 
 
 class ToyPolicy:
@@ -21,12 +22,6 @@ def run_dir(tmp_path, monkeypatch):
     (run / "checkpoints" / "iter-000001.pt").write_bytes(b"x")
     monkeypatch.setattr("corkit.evaluate.load_policy", lambda path: ToyPolicy())
     return run
-
-
-def one_error_line(res):
-    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
-    assert res.exit_code == 2 and len(lines) == 1 and "Traceback" not in res.output, res.output
-    return lines[0]
 
 
 def test_eval_run_prints_table_and_writes_eval_json(cli, run_dir):

@@ -3,27 +3,13 @@
 import json
 
 import numpy as np
-import pytest
-import torch
 
 from corkit.training import metrics as metrics_mod
 from corkit.training import shaping
+from cli_helpers import one_error_line
 
 TINY = ["--set", "n_steps=100", "--set", "hidden_sizes=[16, 16]", "--set", "value_epochs=2",
         "--no-tensorboard", "--threads", "1", "--num-envs", "2"]
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
-
-
-def one_error_line(res):
-    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
-    assert res.exit_code == 2 and len(lines) == 1 and "Traceback" not in res.output, res.output
-    return lines[0]
 
 
 def test_unknown_algorithm_lists_the_known_ones(cli, tmp_path):

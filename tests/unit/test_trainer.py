@@ -6,7 +6,6 @@ import tomllib
 
 import numpy as np
 import pytest
-import torch
 
 from corkit.errors import CorkitError
 from corkit.train import CorConfig, TrainConfig, load_policy, train
@@ -14,13 +13,6 @@ from corkit.training import checkpoint as ckpt
 from corkit.training import metrics as metrics_mod
 from corkit.training import shaping
 from corkit.training.config import algo_config
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
 
 
 class FakeStore:

@@ -20,13 +20,6 @@ from corkit.training import shaping
 from tests.unit.test_trainer import FakeStore, rows, tiny
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
-
-
 def series(run_dir):
     return [[x[c] for c in metrics_mod.COLUMNS if c not in metrics_mod.TIMING_COLUMNS] for x in rows(run_dir)]
 
