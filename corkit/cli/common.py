@@ -16,7 +16,9 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+from rich.markup import escape
 from rich.table import Table
+from rich.text import Text
 
 # Piped or logged output has no terminal width; rich would assume 80 columns and squeeze the
 # wide result tables, so such output gets 160 (a real terminal keeps its own width).
@@ -33,15 +35,24 @@ err_console = Console(stderr=True, width=_width(sys.stderr))
 
 
 def table(title: str | None, columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> Table:
-    """A rich table; numeric columns are right-aligned, floats shown with 4 significant digits."""
+    """A rich table; numeric columns are right-aligned, floats shown with 4 significant digits.
+
+    Cells are shown verbatim (a name like ``agent[seed=0]`` is not read as markup); pass a
+    :class:`rich.text.Text` (e.g. ``styled("[green]met[/]")``) for a styled cell.
+    """
     rows = [list(r) for r in rows]
     t = Table(title=title, header_style="bold")
     for j, name in enumerate(columns):
         numeric = bool(rows) and all(isinstance(r[j], (int, float)) for r in rows)
         t.add_column(name, justify="right" if numeric else "left")
     for r in rows:
-        t.add_row(*(fmt(v) for v in r))
+        t.add_row(*(v if isinstance(v, Text) else escape(fmt(v)) for v in r))
     return t
+
+
+def styled(markup: str) -> Text:
+    """A table cell with rich markup, e.g. ``styled("[green]done[/]")``."""
+    return Text.from_markup(markup)
 
 
 def fmt(value: Any) -> str:

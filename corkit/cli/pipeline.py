@@ -10,7 +10,7 @@ import typer
 from rich.markup import escape
 
 from corkit import pipeline as pl
-from corkit.cli.common import console, fmt, table
+from corkit.cli.common import console, fmt, styled, table
 
 app = typer.Typer(help="Run a whole experiment from a pipeline file, cached by stage.", no_args_is_help=True)
 
@@ -26,10 +26,9 @@ def _overview(pipe: pl.Pipeline, results: list[pl.StageResult]):
     rows = []
     for r in results:
         st = pipe.stages[r.name]
-        status = f"[{_STYLE[r.status]}]{r.status}[/]"
+        status = styled(f"[{_STYLE[r.status]}]{r.status}[/]")
         secs = fmt(round(r.seconds, 1)) if r.status in ("done", "failed") else ""
-        rows.append((escape(r.name), st.command, escape(", ".join(st.needs) or "-"), status, secs,
-                     escape(r.output or r.message)))
+        rows.append((r.name, st.command, ", ".join(st.needs) or "-", status, secs, r.output or r.message))
     return table(f"pipeline {pipe.name}  ({pipe.path})", ["stage", "command", "needs", "status", "s", "output"], rows)
 
 
