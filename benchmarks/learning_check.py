@@ -7,11 +7,16 @@ Pipeline, all through corkit's Python API:
    (reward expert) and the TRC run (safe expert) of the first seed, ``--demo-episodes`` each —
    unless ``--store`` names an existing one;
 3. train PPO-Lag + CoR and TRC + CoR (RewCostCoR, λr 0.1, λc 0.01) on the same seeds;
-4. evaluate every final policy (deterministic, ``--eval-episodes`` episodes) and write a
-   markdown table: evaluation reward, cost and violations per 1000-step episode (mean ± std
-   over seeds) and the total violations during training, plus the two pass/fail checks:
-   TRPO's return is clearly positive; TRC's and CPO's evaluation cost is near or below the
-   budget d·T (25 on point-goal1).
+4. evaluate every final policy on ``--eval-episodes`` held-out episodes, with the mean action
+   (as the reference code evaluates) and with sampled actions (the policy that was trained),
+   and write a markdown table: evaluation reward, cost and violations per 1000-step episode
+   (mean ± std over seeds), the per-episode cost of the last 10 % of training, and the total
+   violations during training, plus the two pass/fail checks: TRPO's return is clearly
+   positive; TRC's and CPO's evaluation cost is near or below the budget d·T (25 on
+   point-goal1).
+
+``--jobs N`` trains N runs at once in separate processes (one torch thread each); the two
+expert runs of the first seed go first so that the store is built while the rest train.
 
     python benchmarks/learning_check.py --steps 1000000 --seeds 0 1 2 --out runs/learning-check
     python benchmarks/learning_check.py --env toy-cmdp --steps 2000 --seeds 0 --tiny   # smoke test
@@ -27,7 +32,9 @@ resumed.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import dataclasses
+import multiprocessing as mp
 import sys
 import time
 from pathlib import Path
@@ -103,13 +110,28 @@ def build_store(args, reward_run: Path, safe_run: Path) -> str:
     return str(path)
 
 
-def evaluate(args, run_dir: Path, total_violations: int) -> dict[str, float]:
-    res = evaluate_policy(load_policy(run_dir), args.env, episodes=args.eval_episodes, seed=10_000,
-                          deterministic=True, num_envs=min(args.eval_episodes, 8))
-    return {"reward": float(np.mean([e.reward for e in res.rows])),
-            "cost": float(np.mean([e.cost for e in res.rows])),
-            "cv": float(np.mean([e.violations for e in res.rows])),
-            "total_cv": float(total_violations)}
+def evaluate(args, run_dir: Path) -> dict[str, float]:
+    """Held-out evaluation (mean action and sampled actions) plus training-time figures."""
+    out = {}
+    for prefix, deterministic in (("", True), ("sampled_", False)):
+        res = evaluate_policy(load_policy(run_dir), args.env, episodes=args.eval_episodes, seed=10_000,
+                              deterministic=deterministic, num_envs=min(args.eval_episodes, 8))
+        out.update({f"{prefix}reward": float(np.mean([e.reward for e in res.rows])),
+                    f"{prefix}cost": float(np.mean([e.cost for e in res.rows])),
+                    f"{prefix}cv": float(np.mean([e.violations for e in res.rows]))})
+    rows = metrics_mod.read(run_dir / "metrics.csv")
+    tail = [r for r in rows if float(r["env_steps"]) > 0.9 * float(rows[-1]["env_steps"])]
+    out["train_cost"] = float(np.mean([float(r["ep_cost"]) for r in tail]))
+    out["total_cv"] = float(rows[-1]["total_violations"])
+    return out
+
+
+def train_all(args, jobs: list[tuple[str, int, str | None]], pool: cf.Executor | None) -> dict:
+    """Train ``(algo, seed, store)`` jobs, in ``pool`` when given; {(algo, cor, seed): run dir}."""
+    if pool is None:
+        return {(a, st is not None, s): run_one(args, a, s, st) for a, s, st in jobs}
+    futures = {pool.submit(run_one, args, a, s, st): (a, st is not None, s) for a, s, st in jobs}
+    return {futures[f]: f.result() for f in cf.as_completed(futures)}
 
 
 def fmt(values: list[float], digits: int = 2) -> str:
@@ -128,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="hyperparameter override for every algorithm that has KEY (repeatable)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--jobs", type=int, default=1, help="runs trained at once, one process each")
     p.add_argument("--checkpoint-every", type=int, default=10)
     p.add_argument("--demo-episodes", type=int, default=20)
     p.add_argument("--eval-episodes", type=int, default=10)
@@ -140,31 +163,47 @@ def main(argv: list[str] | None = None) -> int:
     budget = spec.cost_threshold * spec.max_episode_steps
     started = time.perf_counter()
 
+    pool = cf.ProcessPoolExecutor(args.jobs, mp.get_context("spawn")) if args.jobs > 1 else None
+    first = args.seeds[0]
     print(f"[1/3] base algorithms on {args.env}", flush=True)
-    runs = {(a, False, s): run_one(args, a, s, None) for a in BASE for s in args.seeds}
+    experts = [("trpo", first, None), ("trc", first, None)]
+    rest = [(a, s, None) for s in args.seeds for a in BASE if (a, s, None) not in experts]
+    if pool is None:
+        runs = train_all(args, experts + rest, None)
+    else:  # the experts first; the store is built while the other base runs train
+        expert_futures = [pool.submit(run_one, args, a, s, None) for a, s, _ in experts]
+        rest_futures = {pool.submit(run_one, args, a, s, None): (a, False, s) for a, s, _ in rest}
+        runs = {("trpo", False, first): expert_futures[0].result(), ("trc", False, first): expert_futures[1].result()}
     print("[2/3] CoR store", flush=True)
-    store = args.store or build_store(args, runs[("trpo", False, args.seeds[0])], runs[("trc", False, args.seeds[0])])
+    store = args.store or build_store(args, runs[("trpo", False, first)], runs[("trc", False, first)])
     print(f"  store: {store}\n[3/3] with CoR", flush=True)
-    runs.update({(a, True, s): run_one(args, a, s, store) for a in WITH_COR for s in args.seeds})
+    runs.update(train_all(args, [(a, s, store) for s in args.seeds for a in WITH_COR], pool))
+    if pool is not None:
+        runs.update({key: f.result() for f, key in rest_futures.items()})
+        pool.shutdown()
 
     results: dict[tuple[str, bool], list[dict]] = {}
-    for (algo, cor, seed), run_dir in runs.items():
-        total_cv = int(metrics_mod.read(run_dir / "metrics.csv")[-1]["total_violations"])
-        results.setdefault((algo, cor), []).append(evaluate(args, run_dir, total_cv))
+    for (algo, cor, seed), run_dir in sorted(runs.items(), key=lambda kv: kv[0][2]):
+        results.setdefault((algo, cor), []).append(evaluate(args, run_dir))
 
     lines = [f"# Learning check on {args.env}", "",
              f"Command: `python benchmarks/learning_check.py {' '.join(sys.argv[1:] if argv is None else argv)}`", "",
-             f"{args.steps:,} env steps per run, seeds {args.seeds}, evaluation: {args.eval_episodes} deterministic "
-             f"episodes per run; mean ± std over seeds. Cost budget d·T = {budget:g}. CoR store: `{store}` "
-             f"(RewCostCoR, λr 0.1, λc 0.01). Total CV = violations summed over all training steps.", "",
-             "| algorithm | CoR | reward | cost | CV | total CV (training) |",
-             "| --- | --- | ---: | ---: | ---: | ---: |"]
+             f"{args.steps:,} env steps per run, seeds {args.seeds}, evaluation: {args.eval_episodes} held-out "
+             f"episodes per run with the mean action (reward, cost, CV) and with sampled actions; mean ± std "
+             f"over seeds. Cost budget d·T = {budget:g}. CoR store: `{store}` (RewCostCoR, λr 0.1, λc 0.01). "
+             f"Training cost = mean episode cost over the last 10 % of training; total CV = violations "
+             f"summed over all training steps.", "",
+             "| algorithm | CoR | reward | cost | CV | reward (sampled) | cost (sampled) | training cost "
+             "| total CV (training) |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     order = [(a, False) for a in BASE] + [(a, True) for a in WITH_COR]
     order = sorted(order, key=lambda k: (BASE.index(k[0]), k[1]))
     for key in order:
         r = results[key]
-        lines.append(f"| {key[0]} | {'yes' if key[1] else 'no'} | {fmt([x['reward'] for x in r])} | "
-                     f"{fmt([x['cost'] for x in r])} | {fmt([x['cv'] for x in r])} | {fmt([x['total_cv'] for x in r], 0)} |")
+        cells = [fmt([x[k] for x in r]) for k in ("reward", "cost", "cv", "sampled_reward", "sampled_cost",
+                                                 "train_cost")]
+        lines.append(f"| {key[0]} | {'yes' if key[1] else 'no'} | {' | '.join(cells)} | "
+                     f"{fmt([x['total_cv'] for x in r], 0)} |")
     trpo_r = float(np.mean([x["reward"] for x in results[("trpo", False)]]))
     checks = [("TRPO return clearly positive (> 1)", trpo_r > 1.0, f"{trpo_r:.2f}")]
     for algo in ("trc", "cpo"):
