@@ -1,0 +1,80 @@
+"""The learning-check script end to end on the toy CMDP: every run, the table, reuse, parallelism."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from corkit.training import metrics as metrics_mod
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "learning_check.py"
+ROWS = [("trpo", "no"), ("trc", "no"), ("trc", "yes"), ("cpo", "no"), ("ppo-lag", "no"), ("ppo-lag", "yes")]
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("learning_check", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _table(text: str) -> dict[tuple[str, str], list[str]]:
+    rows = {}
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 9 and (cells[0], cells[1]) in ROWS:
+            rows[(cells[0], cells[1])] = cells[2:]
+    return rows
+
+
+def _args(out: Path, jobs: int) -> list[str]:
+    return ["--env", "toy-cmdp", "--steps", "2000", "--seeds", "0", "--tiny", "--eval-episodes", "2",
+            "--demo-episodes", "2", "--jobs", str(jobs), "--out", str(out)]
+
+
+@pytest.fixture(scope="module")
+def serial_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lc") / "serial"
+    code = _script().main(_args(out, jobs=1))
+    return out, code
+
+
+def test_every_run_is_trained_and_tabled(serial_run):
+    out, code = serial_run
+    assert code in (0, 1)  # 1: a check failed, which a 2000-step toy run may well do
+    rows = _table((out / "learning_check.md").read_text())
+    assert sorted(rows) == sorted(ROWS)
+    for algo, cor in ROWS:
+        run = out / f"{algo}{'-cor' if cor == 'yes' else ''}-s0"
+        last = metrics_mod.read(run / "metrics.csv")[-1]
+        assert int(last["env_steps"]) >= 2000
+        # One seed: each cell is the plain value; the total-CV cell is metrics.csv's last count.
+        assert rows[(algo, cor)][-1] == f"{float(last['total_violations']):.0f}"
+    assert (out / "store" / "stats.json").exists()
+    text = (out / "learning_check.md").read_text()
+    assert re.search(r"\| TRPO return clearly positive \(> 1\) \| (yes|NO) \|", text)
+
+
+def test_finished_runs_are_reused(serial_run):
+    out, _ = serial_run
+    checkpoints = sorted((out / "trc-s0" / "checkpoints").iterdir())
+    stamps = [p.stat().st_mtime_ns for p in checkpoints]
+    before = _table((out / "learning_check.md").read_text())
+    _script().main(_args(out, jobs=1))
+    assert [p.stat().st_mtime_ns for p in sorted((out / "trc-s0" / "checkpoints").iterdir())] == stamps
+    assert _table((out / "learning_check.md").read_text()) == before
+
+
+def test_parallel_jobs_give_the_serial_numbers(serial_run, tmp_path):
+    """Worker processes (spawned, as a user runs the script) reproduce the serial run exactly."""
+    out, _ = serial_run
+    done = subprocess.run([sys.executable, str(SCRIPT), *_args(tmp_path / "parallel", jobs=2)],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode in (0, 1), done.stderr[-2000:]
+    assert _table((tmp_path / "parallel" / "learning_check.md").read_text()) == \
+        _table((out / "learning_check.md").read_text())
