@@ -178,6 +178,8 @@ def _run(config: TrainConfig, state: dict | None, callback: Callback | None) -> 
                     "line_search_beta": stats.get("line_search_beta", math.nan),
                     "collect_s": cs.seconds, "update_s": update_s,
                     "cor_s": (collector.shaper.seconds - cor_before) if collector.shaper else 0.0,
+                    "cost_surrogate": stats.get("cost_surrogate", math.nan),
+                    "cost_std_estimate": stats.get("cost_std_estimate", math.nan),
                 }
                 metrics.write(row)
                 if iteration % config.checkpoint_every == 0 or iteration == iterations:

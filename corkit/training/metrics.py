@@ -2,7 +2,8 @@
 
 The CSV is appended and flushed row by row; on resume it is rewritten (atomically) with the
 rows up to the checkpoint's iteration only, so an interrupted run never shows duplicated or
-lost iterations. TensorBoard events use the env step as x-axis and, on resume, purge the
+lost iterations. Rows are read by the file's own header, so a run written by a corkit with
+fewer columns resumes with its rows kept (the new columns read ``nan`` there). TensorBoard events use the env step as x-axis and, on resume, purge the
 events logged after the checkpoint.
 """
 
@@ -19,6 +20,7 @@ COLUMNS = (
     "ep_cost_shaped", "ep_length", "episodes", "cost_rate", "total_violations", "kl", "entropy",
     "multiplier", "value_loss", "cost_value_loss", "cor_mean", "steps_per_s",
     "cost_estimate", "case", "line_search_beta", "collect_s", "update_s", "cor_s",
+    "cost_surrogate", "cost_std_estimate",
 )
 # Columns that measure wall-clock time: they differ between otherwise identical runs.
 TIMING_COLUMNS = ("time_s", "steps_per_s", "collect_s", "update_s", "cor_s")
@@ -81,16 +83,20 @@ def truncate(path: Path, iteration: int) -> None:
         return
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))
+    if not rows:
+        return
+    header = rows[0]
     kept = [COLUMNS]
     for r in rows[1:]:
-        if len(r) != len(COLUMNS):
+        if len(r) != len(header):
             continue  # a row cut short by a kill
         try:
             it = int(r[0])
         except ValueError:
             continue
         if it <= iteration:
-            kept.append(r)
+            values = dict(zip(header, r))
+            kept.append([values.get(c, "nan") for c in COLUMNS])
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "w", newline="") as fh:
         csv.writer(fh).writerows(kept)

@@ -7,6 +7,7 @@ import tomllib
 import numpy as np
 import pytest
 
+from corkit.algos.trc import sigma_unit
 from corkit.errors import CorkitError
 from corkit.train import CorConfig, TrainConfig, load_policy, train
 from corkit.training import checkpoint as ckpt
@@ -64,6 +65,18 @@ def test_run_directory_config_metrics_checkpoints_and_tensorboard(tmp_path):
         for col in ("kl", "entropy", "multiplier", "value_loss", "cost_value_loss", "steps_per_s", "case"):
             assert math.isfinite(float(x[col])), col
         assert x["cor_mean"] == "nan"
+        # The constraint value the step saw: TRC's CVaR surrogate at ratio 1 is mean + σ_unit·std
+        # (the centred advantages add nothing there).
+        surrogate = float(x["cost_estimate"]) + sigma_unit(0.25) * float(x["cost_std_estimate"])
+        assert float(x["cost_surrogate"]) == pytest.approx(surrogate, rel=1e-4)  # float32 surrogate
+
+
+def test_cpo_logs_its_surrogate_and_trpo_has_none(tmp_path):
+    (cpo,) = rows(train(tiny(tmp_path, algo="cpo", name="cpo", steps=100)))
+    assert float(cpo["cost_surrogate"]) == pytest.approx(float(cpo["cost_estimate"]), rel=1e-4)
+    assert cpo["cost_std_estimate"] == "nan"
+    (trpo,) = rows(train(tiny(tmp_path, algo="trpo", name="trpo", steps=100)))
+    assert trpo["cost_surrogate"] == "nan" and trpo["cost_std_estimate"] == "nan"
 
 
 def test_config_toml_reproduces_the_resolved_config(tmp_path):

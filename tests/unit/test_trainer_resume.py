@@ -1,5 +1,6 @@
 """Checkpoints and resume: interrupted runs (exception and real kill -9), NaN stops, corrupt files."""
 
+import csv
 import os
 import signal
 import subprocess
@@ -50,6 +51,25 @@ def test_resume_after_an_interruption_continues_the_exact_series(tmp_path, algo)
     assert [int(x["iteration"]) for x in rows(tmp_path / "cut")] == [1, 2, 3, 4, 5, 6]
     assert series(tmp_path / "cut") == series(reference)
     assert float(rows(tmp_path / "cut")[-1]["time_s"]) > 0
+
+
+def test_resume_keeps_the_rows_of_a_metrics_file_with_fewer_columns(tmp_path):
+    """A run written before a column was added resumes with every row kept, new cells nan."""
+    run = train(tiny(tmp_path, algo="trc", steps=300, checkpoint_every=3))
+    old_columns = [c for c in metrics_mod.COLUMNS if c not in ("cost_surrogate", "cost_std_estimate")]
+    before = rows(run)
+    with open(run / "metrics.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(old_columns)
+        writer.writerows([[x[c] for c in old_columns] for x in before])
+    resume(run, steps=400)
+    after = rows(run)
+    assert list(after[0]) == list(metrics_mod.COLUMNS)
+    assert [int(x["iteration"]) for x in after] == [1, 2, 3, 4]
+    for old, new in zip(before, after[:3]):
+        assert [new[c] for c in old_columns] == [old[c] for c in old_columns]
+        assert new["cost_surrogate"] == "nan" and new["cost_std_estimate"] == "nan"
+    assert after[3]["cost_surrogate"] != "nan"
 
 
 def test_resume_can_extend_the_budget_and_is_a_no_op_when_done(tmp_path):
