@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import dataclasses
+import math
 import multiprocessing as mp
 import sys
 import time
@@ -158,11 +159,36 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs/learning-check")
     p.add_argument("--markdown", default=None, help="table file (default OUT/learning_check.md)")
     p.add_argument("--tiny", action="store_true", help="tiny networks (smoke test only)")
+    p.add_argument("--table-only", action="store_true",
+                   help="train nothing: tabulate the runs in OUT that have finished (the others are listed)")
     args = p.parse_args(argv)
-    spec = envs.spec(args.env)
-    budget = spec.cost_threshold * spec.max_episode_steps
     started = time.perf_counter()
+    runs, store = finished_runs(args) if args.table_only else train_everything(args)
+    return write_table(args, runs, store, sys.argv[1:] if argv is None else argv, started)
 
+
+def run_name(algo: str, cor: bool, seed: int) -> str:
+    return f"{algo}{'-cor' if cor else ''}-s{seed}"
+
+
+def planned(args) -> list[tuple[str, bool, int]]:
+    return [(a, False, s) for s in args.seeds for a in BASE] + [(a, True, s) for s in args.seeds for a in WITH_COR]
+
+
+def finished_runs(args) -> tuple[dict, str | None]:
+    """The planned runs in OUT whose metrics reach ``--steps``."""
+    runs = {}
+    for key in planned(args):
+        out = Path(args.out) / run_name(*key)
+        if (out / "metrics.csv").exists() and ckpt.list_checkpoints(out):
+            rows = metrics_mod.read(out / "metrics.csv")
+            if rows and int(rows[-1]["env_steps"]) >= args.steps:
+                runs[key] = out
+    store = args.store or (str(Path(args.out) / "store") if (Path(args.out) / "store" / "stats.json").exists() else None)
+    return runs, store
+
+
+def train_everything(args) -> tuple[dict, str]:
     pool = cf.ProcessPoolExecutor(args.jobs, mp.get_context("spawn")) if args.jobs > 1 else None
     first = args.seeds[0]
     print(f"[1/3] base algorithms on {args.env}", flush=True)
@@ -181,38 +207,51 @@ def main(argv: list[str] | None = None) -> int:
     if pool is not None:
         runs.update({key: f.result() for f, key in rest_futures.items()})
         pool.shutdown()
+    return runs, store
 
+
+def write_table(args, runs: dict, store: str | None, argv: list[str], started: float) -> int:
+    spec = envs.spec(args.env)
+    budget = spec.cost_threshold * spec.max_episode_steps
     results: dict[tuple[str, bool], list[dict]] = {}
     for (algo, cor, seed), run_dir in sorted(runs.items(), key=lambda kv: kv[0][2]):
         results.setdefault((algo, cor), []).append(evaluate(args, run_dir))
 
     lines = [f"# Learning check on {args.env}", "",
-             f"Command: `python benchmarks/learning_check.py {' '.join(sys.argv[1:] if argv is None else argv)}`", "",
+             f"Command: `python benchmarks/learning_check.py {' '.join(argv)}`", "",
              f"{args.steps:,} env steps per run, seeds {args.seeds}, evaluation: {args.eval_episodes} held-out "
              f"episodes per run with the mean action (reward, cost, CV) and with sampled actions; mean ± std "
              f"over seeds. Cost budget d·T = {budget:g}. CoR store: `{store}` (RewCostCoR, λr 0.1, λc 0.01). "
              f"Training cost = mean episode cost over the last 10 % of training; total CV = violations "
              f"summed over all training steps.", "",
-             "| algorithm | CoR | reward | cost | CV | reward (sampled) | cost (sampled) | training cost "
+             "| algorithm | CoR | seeds | reward | cost | CV | reward (sampled) | cost (sampled) | training cost "
              "| total CV (training) |",
-             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     order = [(a, False) for a in BASE] + [(a, True) for a in WITH_COR]
     order = sorted(order, key=lambda k: (BASE.index(k[0]), k[1]))
-    for key in order:
+    for key in [k for k in order if k in results]:
         r = results[key]
         cells = [fmt([x[k] for x in r]) for k in ("reward", "cost", "cv", "sampled_reward", "sampled_cost",
                                                  "train_cost")]
-        lines.append(f"| {key[0]} | {'yes' if key[1] else 'no'} | {' | '.join(cells)} | "
+        lines.append(f"| {key[0]} | {'yes' if key[1] else 'no'} | {len(r)} | {' | '.join(cells)} | "
                      f"{fmt([x['total_cv'] for x in r], 0)} |")
-    trpo_r = float(np.mean([x["reward"] for x in results[("trpo", False)]]))
-    checks = [("TRPO return clearly positive (> 1)", trpo_r > 1.0, f"{trpo_r:.2f}")]
+    def mean_of(key: tuple[str, bool], column: str) -> float:
+        return float(np.mean([x[column] for x in results[key]])) if key in results else math.nan
+
+    trpo_r = mean_of(("trpo", False), "reward")
+    checks = [("TRPO return clearly positive (> 1)", trpo_r > 1.0, trpo_r)]
     for algo in ("trc", "cpo"):
-        c = float(np.mean([x["cost"] for x in results[(algo, False)]]))
+        c = mean_of((algo, False), "cost")
         checks.append((f"{algo.upper()} evaluation cost near or below {budget:g} (≤ 1.2 × budget)",
-                       c <= 1.2 * budget, f"{c:.2f}"))
+                       c <= 1.2 * budget, c))
     lines += ["", "| check | passed | value |", "| --- | --- | ---: |"]
-    lines += [f"| {name} | {'yes' if ok else 'NO'} | {value} |" for name, ok, value in checks]
-    lines += ["", f"Wall time: {(time.perf_counter() - started) / 60:.1f} min."]
+    lines += [f"| {name} | {'not run' if math.isnan(v) else 'yes' if ok else 'NO'} | {v:.2f} |"
+              for name, ok, v in checks]
+    missing = [run_name(*key) for key in planned(args) if key not in runs]
+    if missing:
+        lines += ["", f"Not finished, so not in the table: {', '.join(missing)}."]
+    what = "Evaluation" if args.table_only else "Wall"
+    lines += ["", f"{what} time: {(time.perf_counter() - started) / 60:.1f} min."]
     text = "\n".join(lines) + "\n"
     md = Path(args.markdown) if args.markdown else Path(args.out) / "learning_check.md"
     md.parent.mkdir(parents=True, exist_ok=True)

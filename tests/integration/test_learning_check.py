@@ -27,7 +27,7 @@ def _table(text: str) -> dict[tuple[str, str], list[str]]:
     rows = {}
     for line in text.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) == 9 and (cells[0], cells[1]) in ROWS:
+        if len(cells) == 10 and (cells[0], cells[1]) in ROWS:
             rows[(cells[0], cells[1])] = cells[2:]
     return rows
 
@@ -54,10 +54,25 @@ def test_every_run_is_trained_and_tabled(serial_run):
         last = metrics_mod.read(run / "metrics.csv")[-1]
         assert int(last["env_steps"]) >= 2000
         # One seed: each cell is the plain value; the total-CV cell is metrics.csv's last count.
+        assert rows[(algo, cor)][0] == "1"
         assert rows[(algo, cor)][-1] == f"{float(last['total_violations']):.0f}"
     assert (out / "store" / "stats.json").exists()
     text = (out / "learning_check.md").read_text()
     assert re.search(r"\| TRPO return clearly positive \(> 1\) \| (yes|NO) \|", text)
+
+
+def test_table_only_tabulates_the_finished_runs_and_names_the_rest(serial_run, tmp_path):
+    out, _ = serial_run
+    full = _table((out / "learning_check.md").read_text())
+    md = tmp_path / "partial.md"
+    # Seed 1 was never trained: a table over seeds 0 and 1 holds seed 0's runs and lists seed 1's.
+    args = _args(out, jobs=1)
+    args[args.index("--seeds") + 1:args.index("--seeds") + 2] = ["0", "1"]
+    _script().main([*args, "--table-only", "--markdown", str(md)])
+    text = md.read_text()
+    assert _table(text) == full
+    assert "Not finished, so not in the table: trpo-s1, trc-s1, cpo-s1, ppo-lag-s1, ppo-lag-cor-s1, trc-cor-s1." in text
+    assert "Evaluation time:" in text
 
 
 def test_finished_runs_are_reused(serial_run):
