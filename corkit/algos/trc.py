@@ -10,6 +10,12 @@ moments are estimated from the stationary distribution of the rollout:
 where Â_Var comes from :func:`corkit.algos.buffers.variance_gae` ((γλ)² traces) and the
 variance critic is a softplus std network (Var = std²) fitted to sqrt(Var targets). The step
 is CPO's closed form on this surrogate, with line search ×0.8 under max KL.
+
+Known behaviour, kept as in the reference code: the variance targets are clipped at 0. While
+the cost critic is still inaccurate, many raw targets are negative and the clipping biases the
+variance upwards. On point-goal1 after 0.6–1 M steps (64×64 nets), 56–61 % of the targets of a
+20-episode batch were clipped, and σ_unit·std alone was 2–3× the limit. So TRC stays in its
+recovery case for most of a 1 M-step run (``benchmarks/learning_check.md``).
 """
 
 from __future__ import annotations
