@@ -60,8 +60,7 @@ def run_one(args, algo: str, seed: int, store: str | None) -> Path:
     over = dict(TINY) if args.tiny else {}
     if args.n_steps:
         over["n_steps"] = args.n_steps
-    known = {f.name for f in dataclasses.fields(algos.get(algo).Config)}
-    over.update({k: v for k, v in parse_overrides(args.set).items() if k in known})
+    over.update(overrides_for(algo, args.set))
     config = TrainConfig(algo=algo, env_id=args.env, steps=args.steps, out=str(out), seed=seed,
                          num_envs=args.num_envs, tensorboard=False, torch_threads=args.threads,
                          checkpoint_every=args.checkpoint_every, algo_overrides=over,
@@ -75,6 +74,24 @@ def run_one(args, algo: str, seed: int, store: str | None) -> Path:
     print(f"  {name}: {int(last['env_steps'])} steps, last R {float(last['ep_reward']):.2f} "
           f"C {float(last['ep_cost']):.1f} ({time.perf_counter() - start:.0f} s)", flush=True)
     return out
+
+
+def overrides_for(algo: str, items: list[str]) -> dict:
+    """``--set`` items for ``algo``: KEY=V for every algorithm that has KEY, ALGO.KEY=V for one
+    (the specific form wins). A key that no algorithm of the check has is an error."""
+    general, specific = {}, {}
+    for key, value in parse_overrides(items).items():
+        target, _, field = key.rpartition(".")
+        owners = [a for a in BASE if field in {f.name for f in dataclasses.fields(algos.get(a).Config)}]
+        if target and target not in BASE:
+            raise SystemExit(f"error: --set {key}: unknown algorithm '{target}' (known: {', '.join(BASE)})")
+        if not owners or (target and target not in owners):
+            raise SystemExit(f"error: --set {key}: no such hyperparameter for {target or 'any algorithm'}")
+        if target == algo:
+            specific[field] = value
+        elif not target and algo in owners:
+            general[field] = value
+    return {**general, **specific}
 
 
 def collect_states(run_dir: Path, env_id: str, episodes: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -149,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-envs", type=int, default=1)
     p.add_argument("--n-steps", type=int, default=0, help="override every algorithm's n_steps")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="hyperparameter override for every algorithm that has KEY (repeatable)")
+                   help="hyperparameter override for every algorithm that has KEY, or ALGO.KEY=VALUE for "
+                        "one algorithm (repeatable)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--jobs", type=int, default=1, help="runs trained at once, one process each")
     p.add_argument("--checkpoint-every", type=int, default=10)
@@ -162,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--table-only", action="store_true",
                    help="train nothing: tabulate the runs in OUT that have finished (the others are listed)")
     args = p.parse_args(argv)
+    for algo in BASE:  # a bad --set fails here, before anything trains
+        overrides_for(algo, args.set)
     started = time.perf_counter()
     runs, store = finished_runs(args) if args.table_only else train_everything(args)
     return write_table(args, runs, store, sys.argv[1:] if argv is None else argv, started)

@@ -93,3 +93,14 @@ def test_parallel_jobs_give_the_serial_numbers(serial_run, tmp_path):
     assert done.returncode in (0, 1), done.stderr[-2000:]
     assert _table((tmp_path / "parallel" / "learning_check.md").read_text()) == \
         _table((out / "learning_check.md").read_text())
+
+
+def test_set_overrides_go_to_every_owner_or_to_the_named_algorithm():
+    lc = _script()
+    items = ["trc.n_steps=20000", "n_steps=4000", "risk=0.5"]
+    assert lc.overrides_for("trc", items) == {"n_steps": 20000, "risk": 0.5}  # the specific form wins
+    assert lc.overrides_for("cpo", items) == {"n_steps": 4000}                # risk is TRC's alone
+    with pytest.raises(SystemExit, match="no such hyperparameter for trc"):
+        lc.overrides_for("trc", ["trc.nsteps=1"])
+    with pytest.raises(SystemExit, match="unknown algorithm 'sac'"):
+        lc.main(["--set", "sac.n_steps=1", "--out", "/nonexistent/never-written"])
