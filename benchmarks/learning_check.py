@@ -55,7 +55,7 @@ TINY = {"hidden_sizes": [32, 32], "value_epochs": 5}
 
 
 def run_one(args, algo: str, seed: int, store: str | None) -> Path:
-    name = f"{algo}{'-cor' if store else ''}-s{seed}"
+    name = run_name(algo, store is not None, seed)
     out = Path(args.out) / name
     over = dict(TINY) if args.tiny else {}
     if args.n_steps:
