@@ -239,13 +239,13 @@ def write_table(args, runs: dict, store: str | None, argv: list[str], started: f
 
     lines = [f"# Learning check on {args.env}", "",
              f"Command: `python benchmarks/learning_check.py {' '.join(argv)}`", "",
-             f"{args.steps:,} env steps per run, seeds {args.seeds}, evaluation: {args.eval_episodes} held-out "
+             (f"{args.steps:,} env steps per run, seeds {args.seeds}, evaluation: {args.eval_episodes} held-out "
              f"episodes per run with the mean action (reward, cost, CV) and with sampled actions; mean ± std "
              f"over seeds. Cost budget d·T = {budget:g}. CoR store: `{store}` (RewCostCoR, λr 0.1, λc 0.01). "
              f"Training cost = mean episode cost over the last 10 % of training; total CV = violations "
-             f"summed over all training steps.", "",
-             "| algorithm | CoR | seeds | reward | cost | CV | reward (sampled) | cost (sampled) | training cost "
-             "| total CV (training) |",
+             f"summed over all training steps."), "",
+             ("| algorithm | CoR | seeds | reward | cost | CV | reward (sampled) | cost (sampled) | training cost "
+             "| total CV (training) |"),
              "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     order = [(a, False) for a in BASE] + [(a, True) for a in WITH_COR]
     order = sorted(order, key=lambda k: (BASE.index(k[0]), k[1]))

@@ -89,7 +89,7 @@ def test_parallel_jobs_give_the_serial_numbers(serial_run, tmp_path):
     """Worker processes (spawned, as a user runs the script) reproduce the serial run exactly."""
     out, _ = serial_run
     done = subprocess.run([sys.executable, str(SCRIPT), *_args(tmp_path / "parallel", jobs=2)],
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=600, check=False)
     assert done.returncode in (0, 1), done.stderr[-2000:]
     assert _table((tmp_path / "parallel" / "learning_check.md").read_text()) == \
         _table((out / "learning_check.md").read_text())
