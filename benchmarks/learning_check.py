@@ -130,9 +130,9 @@ def build_store(args, reward_run: Path, safe_run: Path) -> str:
 
 def evaluate(args, run_dir: Path) -> dict[str, float]:
     """Held-out evaluation (mean action and sampled actions) plus training-time figures."""
-    out = {}
+    out, policy = {}, load_policy(run_dir)
     for prefix, deterministic in (("", True), ("sampled_", False)):
-        res = evaluate_policy(load_policy(run_dir), args.env, episodes=args.eval_episodes, seed=10_000,
+        res = evaluate_policy(policy, args.env, episodes=args.eval_episodes, seed=10_000,
                               deterministic=deterministic, num_envs=min(args.eval_episodes, 8))
         out.update({f"{prefix}reward": float(np.mean([e.reward for e in res.rows])),
                     f"{prefix}cost": float(np.mean([e.cost for e in res.rows])),
