@@ -28,32 +28,13 @@ import torch
 from corkit import algos, envs
 from corkit.algos import trust_region as tr
 from corkit.algos.buffers import RolloutBuffer
-from corkit.algos.nets import gaussian_kl
+from corkit.algos.nets import PolicyChange
 from corkit.errors import CorkitError
 from corkit.evaluate import evaluate_policy
-from corkit.train import TrainConfig
+from corkit.train import TrainConfig, load_policy
 from corkit.training import checkpoint as ckpt
-from corkit.training.collector import Collector, to_env_action
+from corkit.training.collector import Collector
 from corkit.training.config import algo_config
-
-
-class SampledPolicy:
-    """The algorithm's live policy as an evaluation policy (sampled actions, seeded noise)."""
-
-    def __init__(self, algo, env_id: str, low: np.ndarray, high: np.ndarray):
-        self.algo, self.env_id, self.low, self.high = algo, env_id, low, high
-        self.obs_dim, self.act_dim = algo.obs_dim, algo.act_dim
-        self.gen = torch.Generator()
-
-    def seed(self, seed: int) -> None:
-        self.gen.manual_seed(int(seed))
-
-    @torch.no_grad()
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        x = torch.as_tensor(np.asarray(obs, np.float32)).reshape(-1, self.obs_dim)
-        mean, std = self.algo.policy(self.algo.normalizer(x))
-        a = mean if deterministic else mean + std * torch.randn(mean.shape, generator=self.gen)
-        return to_env_action(a.numpy(), self.low, self.high).reshape(*np.shape(obs)[:-1], self.act_dim)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,14 +70,11 @@ def main(argv: list[str] | None = None) -> int:
     gamma = algo.config.gamma
 
     params = list(algo.policy.parameters())
-    with torch.no_grad():
-        old_mean, old_std = algo.policy(data["obs"])
-        old_logp = torch.distributions.Normal(old_mean, old_std).log_prob(data["actions"]).sum(-1)
-    mean, std = algo.policy(data["obs"])
-    ratio = torch.exp(torch.distributions.Normal(mean, std).log_prob(data["actions"]).sum(-1) - old_logp)
+    change = PolicyChange(algo.policy, data["obs"], data["actions"])
+    ratio, kl = change()
     surrogate = (ratio * cost_adv_t).mean() / (1.0 - gamma)
     b = tr.flat_grad(surrogate, params, retain_graph=True)
-    fvp = tr.fisher_vector_product(gaussian_kl(old_mean, old_std, mean, std), params, algo.config.cg_damping)
+    fvp = tr.fisher_vector_product(kl, params, algo.config.cg_damping)
     x_b = tr.conjugate_gradient(fvp, b, algo.config.cg_iters)
     s = float(torch.dot(b, x_b))
     start = tr.flat_params(params)
@@ -107,18 +85,17 @@ def main(argv: list[str] | None = None) -> int:
     print("| step KL | measured KL | predicted surrogate drop (discounted) | measured episode cost (± s.e.) "
           "| reward |")
     print("| ---: | ---: | ---: | ---: | ---: |")
-    evaluator = SampledPolicy(algo, config.env_id, collector.action_low, collector.action_high)
-    for kl in args.kl:
-        scale = math.sqrt(2.0 * kl / s) if kl > 0 else 0.0
+    evaluator = load_policy(found[-1][1])
+    for step_kl in args.kl:
+        scale = math.sqrt(2.0 * step_kl / s) if step_kl > 0 else 0.0
         tr.set_flat_params(params, start - scale * x_b)
-        with torch.no_grad():
-            new_mean, new_std = algo.policy(data["obs"])
-            measured_kl = float(gaussian_kl(old_mean, old_std, new_mean, new_std))
+        measured_kl, _ = change.kl_and_entropy()
+        evaluator.set_weights(algo.policy.state_dict())
         res = evaluate_policy(evaluator, config.env_id, episodes=args.episodes, seed=777, deterministic=False,
                               num_envs=8)
         costs = np.array([e.cost for e in res.rows])
         rewards = np.array([e.reward for e in res.rows])
-        print(f"| {kl:g} | {measured_kl:.4f} | {scale * s:.3g} | {costs.mean():.1f} ± "
+        print(f"| {step_kl:g} | {measured_kl:.4f} | {scale * s:.3g} | {costs.mean():.1f} ± "
               f"{costs.std() / math.sqrt(len(costs)):.1f} | {rewards.mean():.2f} |")
     return 0
 

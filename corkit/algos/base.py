@@ -19,7 +19,7 @@ import torch
 
 from corkit.algos import trust_region as tr
 from corkit.algos.buffers import Rollout, gae
-from corkit.algos.nets import GaussianPolicy, ObsNormalizer, ValueNet, gaussian_kl
+from corkit.algos.nets import GaussianPolicy, ObsNormalizer, PolicyChange, ValueNet
 
 
 @dataclass
@@ -146,16 +146,12 @@ class OnPolicyAlgorithm:
         """
         c: TrustRegionConfig = self.config  # type: ignore[assignment]
         params = list(self.policy.parameters())
-        with torch.no_grad():
-            old_mean, old_std = self.policy(obs)
-            old_logp = torch.distributions.Normal(old_mean, old_std).log_prob(actions).sum(-1)
+        change = PolicyChange(self.policy, obs, actions)
 
         def surrogates():
-            mean, std = self.policy(obs)
-            ratio = torch.exp(torch.distributions.Normal(mean, std).log_prob(actions).sum(-1) - old_logp)
-            objective = (ratio * adv).mean()
+            ratio, kl = change()
             cost = cost_surrogate(ratio) if cost_surrogate is not None else None
-            return objective, cost, gaussian_kl(old_mean, old_std, mean, std)
+            return (ratio * adv).mean(), cost, kl
 
         objective, cost, kl = surrogates()
         g = tr.flat_grad(objective, params, retain_graph=True)
@@ -187,10 +183,7 @@ class OnPolicyAlgorithm:
             return cst is None or float(cst) - cost0 <= max(-c_value, 0.0)
 
         accepted, beta = tr.line_search(params, start, step, accept, c.line_decay, c.max_backtracks)
-        with torch.no_grad():
-            mean, std = self.policy(obs)
-            kl_final = float(gaussian_kl(old_mean, old_std, mean, std))
-            entropy = float(torch.distributions.Normal(mean, std).entropy().sum(-1).mean())
+        kl_final, entropy = change.kl_and_entropy()
         stats.update(kl=kl_final, entropy=entropy, line_search_beta=beta, step_accepted=float(accepted),
                      objective=objective0)
         return stats

@@ -84,6 +84,31 @@ def gaussian_kl(old_mean: torch.Tensor, old_std: torch.Tensor, mean: torch.Tenso
     return kl.sum(-1).mean()
 
 
+class PolicyChange:
+    """How ``policy`` has moved, on one batch, from its parameters when this was made: the
+    probability ratios π/π_old of ``actions`` and the mean KL(π_old ‖ π). Each call evaluates the
+    policy afresh, so gradients reach its current parameters (the trust-region and PPO steps)."""
+
+    def __init__(self, policy: GaussianPolicy, obs: torch.Tensor, actions: torch.Tensor):
+        self.policy, self.obs, self.actions = policy, obs, actions
+        with torch.no_grad():
+            self.old_mean, self.old_std = policy(obs)
+            self.old_logp = torch.distributions.Normal(self.old_mean, self.old_std).log_prob(actions).sum(-1)
+
+    def __call__(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(ratio per sample, mean KL), both differentiable."""
+        mean, std = self.policy(self.obs)
+        ratio = torch.exp(torch.distributions.Normal(mean, std).log_prob(self.actions).sum(-1) - self.old_logp)
+        return ratio, gaussian_kl(self.old_mean, self.old_std, mean, std)
+
+    @torch.no_grad()
+    def kl_and_entropy(self) -> tuple[float, float]:
+        """The KL now and the policy's mean entropy on the batch's states."""
+        mean, std = self.policy(self.obs)
+        entropy = torch.distributions.Normal(mean, std).entropy().sum(-1).mean()
+        return float(gaussian_kl(self.old_mean, self.old_std, mean, std)), float(entropy)
+
+
 class ValueNet(nn.Module):
     def __init__(self, obs_dim: int, hidden: Sequence[int] = (512, 512), activation: str = "relu",
                  positive: bool = False):

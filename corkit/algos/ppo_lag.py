@@ -17,7 +17,7 @@ import torch
 from corkit.algos.base import OnPolicyAlgorithm, OnPolicyConfig
 from corkit.algos.buffers import Rollout
 from corkit.algos.lagrange import LagrangeMultiplier
-from corkit.algos.nets import gaussian_kl
+from corkit.algos.nets import PolicyChange
 
 
 @dataclass
@@ -61,16 +61,13 @@ class PPOLag(OnPolicyAlgorithm):
         scale = adv.std() + 1e-8
         combined = ((adv - adv.mean()) - lam * (cost_adv - cost_adv.mean())) / (scale * (1.0 + lam))
         combined = torch.as_tensor(combined, dtype=torch.float32)
-        with torch.no_grad():
-            old_mean, old_std = self.policy(obs)
-            old_logp = torch.distributions.Normal(old_mean, old_std).log_prob(actions).sum(-1)
+        change = PolicyChange(self.policy, obs, actions)
         opt = self.optimizers["policy"]
         actor_steps = 0
         for _ in range(c.epochs):
-            mean, std = self.policy(obs)
-            if float(gaussian_kl(old_mean, old_std, mean.detach(), std.detach())) > c.target_kl:
+            ratio, kl_now = change()
+            if float(kl_now.detach()) > c.target_kl:
                 break
-            ratio = torch.exp(torch.distributions.Normal(mean, std).log_prob(actions).sum(-1) - old_logp)
             clipped = ratio.clamp(1.0 - c.clip_ratio, 1.0 + c.clip_ratio)
             loss = -torch.minimum(ratio * combined, clipped * combined).mean()
             opt.zero_grad()
@@ -79,10 +76,7 @@ class PPOLag(OnPolicyAlgorithm):
                 torch.nn.utils.clip_grad_norm_(self.policy.parameters(), c.max_grad_norm)
             opt.step()
             actor_steps += 1
-        with torch.no_grad():
-            mean, std = self.policy(obs)
-            kl = float(gaussian_kl(old_mean, old_std, mean, std))
-            entropy = float(torch.distributions.Normal(mean, std).entropy().sum(-1).mean())
+        kl, entropy = change.kl_and_entropy()
 
         cost_estimate = float(batch.costs.mean()) / (1.0 - c.gamma)
         new_lam = self.multiplier.update(cost_estimate, c.limit)

@@ -66,6 +66,10 @@ class LoadedPolicy:
         a = to_env_action(a.numpy(), self._low, self._high)
         return a[0] if single else a
 
+    def set_weights(self, policy_state: dict) -> None:
+        """Replace the policy network's weights, e.g. by a perturbed copy (diagnostics)."""
+        self._net.load_state_dict(policy_state)
+
     def __repr__(self) -> str:
         return f"LoadedPolicy({self.policy_id}, {self.algo} on {self.env_id})"
 

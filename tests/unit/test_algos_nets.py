@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from corkit.algos.nets import GaussianPolicy, ObsNormalizer, ValueNet, gaussian_kl, mlp
+from corkit.algos.nets import GaussianPolicy, ObsNormalizer, PolicyChange, ValueNet, gaussian_kl, mlp
 
 
 def test_normalizer_running_stats_equal_the_stats_of_all_data():
@@ -57,6 +57,31 @@ def test_policy_defaults_log_prob_and_kl():
                                             torch.distributions.Normal(other_mean, other_std)).sum(-1).mean()
     assert float(gaussian_kl(mean, std, other_mean, other_std)) == pytest.approx(float(ref), rel=1e-5)
     assert float(gaussian_kl(mean, std, mean, std)) == pytest.approx(0.0, abs=1e-7)
+
+
+def test_policy_change_ratio_kl_and_entropy_against_torch_distributions():
+    torch.manual_seed(0)
+    policy = GaussianPolicy(3, 2, (8, 8))
+    obs, actions = torch.randn(50, 3), torch.randn(50, 2)
+    with torch.no_grad():
+        old = torch.distributions.Normal(*policy(obs))
+    change = PolicyChange(policy, obs, actions)
+    ratio, kl = change()
+    assert torch.allclose(ratio.detach(), torch.ones(50)) and float(kl.detach()) == pytest.approx(0.0, abs=1e-7)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    with torch.no_grad():
+        new = torch.distributions.Normal(*policy(obs))
+    ratio, kl = change()
+    ref_ratio = torch.exp(new.log_prob(actions).sum(-1) - old.log_prob(actions).sum(-1))
+    ref_kl = torch.distributions.kl_divergence(old, new).sum(-1).mean()
+    assert torch.allclose(ratio.detach(), ref_ratio, rtol=1e-5)
+    assert float(kl.detach()) == pytest.approx(float(ref_kl), rel=1e-5) and float(kl.detach()) > 1e-4
+    assert ratio.requires_grad and kl.requires_grad  # the trust-region step differentiates both
+    kl_now, entropy = change.kl_and_entropy()
+    assert kl_now == pytest.approx(float(ref_kl), rel=1e-5)
+    assert entropy == pytest.approx(float(new.entropy().sum(-1).mean()), rel=1e-6)
 
 
 def test_value_nets_and_bad_activation():
