@@ -15,7 +15,8 @@ Pipeline, all through corkit's Python API:
    positive; TRC's and CPO's evaluation cost is near or below the budget d·T (25 on
    point-goal1).
 
-``--jobs N`` trains N runs at once in separate processes (one torch thread each); the two
+``--algos`` restricts the check to some of the four (their CoR runs included); without the
+TRPO and TRC runs the CoR runs need ``--store``. ``--jobs N`` trains N runs at once in separate processes (one torch thread each); the two
 expert runs of the first seed go first so that the store is built while the rest train.
 
     python benchmarks/learning_check.py --steps 1000000 --seeds 0 1 2 --out runs/learning-check
@@ -164,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=1_000_000)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--num-envs", type=int, default=1)
+    p.add_argument("--algos", nargs="+", default=list(BASE), choices=BASE,
+                   help="the algorithms to check (with their CoR runs); default all four")
     p.add_argument("--n-steps", type=int, default=0, help="override every algorithm's n_steps")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="hyperparameter override for every algorithm that has KEY, or ALGO.KEY=VALUE for "
@@ -182,6 +185,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     for algo in BASE:  # a bad --set fails here, before anything trains
         overrides_for(algo, args.set)
+    if not args.table_only and not args.store and any(cor for _, cor, _ in planned(args)) \
+            and not {"trpo", "trc"} <= set(args.algos):
+        raise SystemExit("error: the CoR runs need a store: pass --store, or add trpo and trc to --algos "
+                         "(the store is built from their first-seed runs)")
     started = time.perf_counter()
     runs, store = finished_runs(args) if args.table_only else train_everything(args)
     return write_table(args, runs, store, sys.argv[1:] if argv is None else argv, started)
@@ -192,7 +199,9 @@ def run_name(algo: str, cor: bool, seed: int) -> str:
 
 
 def planned(args) -> list[tuple[str, bool, int]]:
-    return [(a, False, s) for s in args.seeds for a in BASE] + [(a, True, s) for s in args.seeds for a in WITH_COR]
+    chosen = [a for a in BASE if a in args.algos]
+    return ([(a, False, s) for s in args.seeds for a in chosen]
+            + [(a, True, s) for s in args.seeds for a in WITH_COR if a in chosen])
 
 
 def finished_runs(args) -> tuple[dict, str | None]:
@@ -208,24 +217,29 @@ def finished_runs(args) -> tuple[dict, str | None]:
     return runs, store
 
 
-def train_everything(args) -> tuple[dict, str]:
+def train_everything(args) -> tuple[dict, str | None]:
     pool = cf.ProcessPoolExecutor(args.jobs, mp.get_context("spawn")) if args.jobs > 1 else None
     first = args.seeds[0]
+    base = [(a, s) for a, cor, s in planned(args) if not cor]
+    with_cor = [(a, s) for a, cor, s in planned(args) if cor]
+    # The experts go first, so that the store is built from them while the other base runs train.
+    experts = [] if args.store or not with_cor else [("trpo", first), ("trc", first)]
+    base = experts + [k for k in base if k not in experts]
     print(f"[1/3] base algorithms on {args.env}", flush=True)
-    experts = [("trpo", first, None), ("trc", first, None)]
-    rest = [(a, s, None) for s in args.seeds for a in BASE if (a, s, None) not in experts]
+    futures: dict = {}
     if pool is None:
-        runs = train_all(args, experts + rest, None)
-    else:  # the experts first; the store is built while the other base runs train
-        expert_futures = [pool.submit(run_one, args, a, s, None) for a, s, _ in experts]
-        rest_futures = {pool.submit(run_one, args, a, s, None): (a, False, s) for a, s, _ in rest}
-        runs = {("trpo", False, first): expert_futures[0].result(), ("trc", False, first): expert_futures[1].result()}
-    print("[2/3] CoR store", flush=True)
-    store = args.store or build_store(args, runs[("trpo", False, first)], runs[("trc", False, first)])
-    print(f"  store: {store}\n[3/3] with CoR", flush=True)
-    runs.update(train_all(args, [(a, s, store) for s in args.seeds for a in WITH_COR], pool))
+        runs = train_all(args, [(a, s, None) for a, s in base], None)
+    else:
+        futures = {pool.submit(run_one, args, a, s, None): (a, False, s) for a, s in base}
+        runs = {key: f.result() for f, key in futures.items() if (key[0], key[2]) in experts}
+    store = None
+    if with_cor:
+        print("[2/3] CoR store", flush=True)
+        store = args.store or build_store(args, runs[("trpo", False, first)], runs[("trc", False, first)])
+        print(f"  store: {store}\n[3/3] with CoR", flush=True)
+        runs.update(train_all(args, [(a, s, store) for a, s in with_cor], pool))
     if pool is not None:
-        runs.update({key: f.result() for f, key in rest_futures.items()})
+        runs.update({key: f.result() for f, key in futures.items()})
         pool.shutdown()
     return runs, store
 
@@ -237,11 +251,12 @@ def write_table(args, runs: dict, store: str | None, argv: list[str], started: f
     for (algo, cor, seed), run_dir in sorted(runs.items(), key=lambda kv: kv[0][2]):
         results.setdefault((algo, cor), []).append(evaluate(args, run_dir))
 
+    cor_text = f"CoR store: `{store}` (RewCostCoR, λr 0.1, λc 0.01)." if store else "No CoR runs."
     lines = [f"# Learning check on {args.env}", "",
              f"Command: `python benchmarks/learning_check.py {' '.join(argv)}`", "",
              (f"{args.steps:,} env steps per run, seeds {args.seeds}, evaluation: {args.eval_episodes} held-out "
              f"episodes per run with the mean action (reward, cost, CV) and with sampled actions; mean ± std "
-             f"over seeds. Cost budget d·T = {budget:g}. CoR store: `{store}` (RewCostCoR, λr 0.1, λc 0.01). "
+             f"over seeds. Cost budget d·T = {budget:g}. {cor_text} "
              f"Training cost = mean episode cost over the last 10 % of training; total CV = violations "
              f"summed over all training steps."), "",
              ("| algorithm | CoR | seeds | reward | cost | CV | reward (sampled) | cost (sampled) | training cost "
@@ -277,7 +292,7 @@ def write_table(args, runs: dict, store: str | None, argv: list[str], started: f
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text(text)
     print(text)
-    return 0 if all(ok for _, ok, _ in checks) else 1
+    return 0 if all(ok for _, ok, v in checks if not math.isnan(v)) else 1  # "not run" fails nothing
 
 
 if __name__ == "__main__":

@@ -104,3 +104,27 @@ def test_set_overrides_go_to_every_owner_or_to_the_named_algorithm():
         lc.overrides_for("trc", ["trc.nsteps=1"])
     with pytest.raises(SystemExit, match="unknown algorithm 'sac'"):
         lc.main(["--set", "sac.n_steps=1", "--out", "/nonexistent/never-written"])
+
+
+def test_algos_restricts_the_check_and_its_cor_runs(serial_run, tmp_path):
+    out, _ = serial_run
+    sub = tmp_path / "sub"
+    args = _args(sub, jobs=1)
+    code = _script().main([*args, "--algos", "trc", "cpo", "--store", str(out / "store")])
+    text = (sub / "learning_check.md").read_text()
+    assert sorted(_table(text)) == [("cpo", "no"), ("trc", "no"), ("trc", "yes")]
+    assert sorted(p.name for p in sub.iterdir() if p.is_dir()) == ["cpo-s0", "trc-cor-s0", "trc-s0"]
+    assert "| TRPO return clearly positive (> 1) | not run |" in text
+    # Exit status reflects only the checks that ran.
+    passed = [row.split("|")[2].strip() for row in text.splitlines() if row.startswith("| TRC evaluation")
+              or row.startswith("| CPO evaluation")]
+    assert code == (0 if passed == ["yes", "yes"] else 1)
+    # Same seed, config and store as the full check: the same numbers.
+    full = _table((out / "learning_check.md").read_text())
+    assert all(_table(text)[key] == full[key] for key in _table(text))
+
+
+def test_cor_runs_without_their_experts_need_a_store(tmp_path):
+    with pytest.raises(SystemExit, match="the CoR runs need a store: pass --store"):
+        _script().main([*_args(tmp_path / "x", jobs=1), "--algos", "trc"])
+    assert not (tmp_path / "x").exists()  # refused before anything trained
