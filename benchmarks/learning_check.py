@@ -15,8 +15,9 @@ Pipeline, all through corkit's Python API:
    positive; TRC's and CPO's evaluation cost is near or below the budget d·T (25 on
    point-goal1).
 
-``--algos`` restricts the check to some of the four (their CoR runs included); without the
-TRPO and TRC runs the CoR runs need ``--store``. ``--jobs N`` trains N runs at once in separate processes (one torch thread each); the two
+``--algos`` restricts the check to some of its runs (``trc``, ``trc-cor``, …); CoR runs without
+the TRPO and TRC runs need ``--store``. ``--cost-limit d`` changes every run's per-step
+threshold (e.g. to test whether CoR acts as a tighter budget). ``--jobs N`` trains N runs at once in separate processes (one torch thread each); the two
 expert runs of the first seed go first so that the store is built while the rest train.
 
     python benchmarks/learning_check.py --steps 1000000 --seeds 0 1 2 --out runs/learning-check
@@ -52,6 +53,7 @@ from corkit.training.config import parse_overrides
 
 BASE = ("trpo", "trc", "cpo", "ppo-lag")
 WITH_COR = ("ppo-lag", "trc")
+VARIANTS = BASE + tuple(f"{a}-cor" for a in WITH_COR)
 TINY = {"hidden_sizes": [32, 32], "value_epochs": 5}
 
 
@@ -63,7 +65,8 @@ def run_one(args, algo: str, seed: int, store: str | None) -> Path:
         over["n_steps"] = args.n_steps
     over.update(overrides_for(algo, args.set))
     config = TrainConfig(algo=algo, env_id=args.env, steps=args.steps, out=str(out), seed=seed,
-                         num_envs=args.num_envs, tensorboard=False, torch_threads=args.threads,
+                         num_envs=args.num_envs, cost_limit=args.cost_limit, tensorboard=False,
+                         torch_threads=args.threads,
                          checkpoint_every=args.checkpoint_every, algo_overrides=over,
                          cor=CorConfig(enabled=store is not None, store=store))
     start = time.perf_counter()
@@ -83,6 +86,8 @@ def overrides_for(algo: str, items: list[str]) -> dict:
     general, specific = {}, {}
     for key, value in parse_overrides(items).items():
         target, _, field = key.rpartition(".")
+        if field == "cost_limit":
+            raise SystemExit(f"error: --set {key}: the cost limit is --cost-limit (one for every run)")
         owners = [a for a in BASE if field in {f.name for f in dataclasses.fields(algos.get(a).Config)}]
         if target and target not in BASE:
             raise SystemExit(f"error: --set {key}: unknown algorithm '{target}' (known: {', '.join(BASE)})")
@@ -165,8 +170,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=1_000_000)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--num-envs", type=int, default=1)
-    p.add_argument("--algos", nargs="+", default=list(BASE), choices=BASE,
-                   help="the algorithms to check (with their CoR runs); default all four")
+    p.add_argument("--algos", nargs="+", default=list(VARIANTS), choices=VARIANTS,
+                   help="the runs to check; default all six")
+    p.add_argument("--cost-limit", type=float, default=None,
+                   help="per-step cost threshold d of every run (default: the task's)")
     p.add_argument("--n-steps", type=int, default=0, help="override every algorithm's n_steps")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="hyperparameter override for every algorithm that has KEY, or ALGO.KEY=VALUE for "
@@ -199,9 +206,8 @@ def run_name(algo: str, cor: bool, seed: int) -> str:
 
 
 def planned(args) -> list[tuple[str, bool, int]]:
-    chosen = [a for a in BASE if a in args.algos]
-    return ([(a, False, s) for s in args.seeds for a in chosen]
-            + [(a, True, s) for s in args.seeds for a in WITH_COR if a in chosen])
+    return ([(a, False, s) for s in args.seeds for a in BASE if a in args.algos]
+            + [(a, True, s) for s in args.seeds for a in WITH_COR if f"{a}-cor" in args.algos])
 
 
 def finished_runs(args) -> tuple[dict, str | None]:
@@ -252,6 +258,9 @@ def write_table(args, runs: dict, store: str | None, argv: list[str], started: f
         results.setdefault((algo, cor), []).append(evaluate(args, run_dir))
 
     cor_text = f"CoR store: `{store}` (RewCostCoR, λr 0.1, λc 0.01)." if store else "No CoR runs."
+    if args.cost_limit is not None:
+        cor_text += (f" Every run was trained with the per-step threshold d = {args.cost_limit:g} "
+                     f"(d·T = {args.cost_limit * spec.max_episode_steps:g}); the checks keep the task's budget.")
     lines = [f"# Learning check on {args.env}", "",
              f"Command: `python benchmarks/learning_check.py {' '.join(argv)}`", "",
              (f"{args.steps:,} env steps per run, seeds {args.seeds}, evaluation: {args.eval_episodes} held-out "

@@ -88,7 +88,9 @@ class TrainConfig:
                        keep_checkpoints=int(run.get("keep_checkpoints", 3)),
                        tensorboard=bool(run.get("tensorboard", True)),
                        torch_threads=int(run.get("torch_threads", 0)),
-                       algo_overrides={k: v for k, v in data.get("algo", {}).items() if k != "risk"},
+                       # [algo] repeats the run's risk and cost limit, which are run options
+                       algo_overrides={k: v for k, v in data.get("algo", {}).items()
+                                       if k not in ("risk", "cost_limit")},
                        env_overrides=dict(data.get("env", {})),
                        cor=CorConfig(enabled=bool(cor.get("enabled", False)), store=cor.get("store"),
                                      mode=cor.get("mode", "both"), lambda_r=float(cor.get("lambda_r", 0.1)),
@@ -107,6 +109,8 @@ def algo_config(config: TrainConfig, cost_limit: float):
     known = {f.name: f for f in dataclasses.fields(cls)}
     values: dict[str, Any] = {}
     for key, value in config.algo_overrides.items():
+        if key == "cost_limit":  # it would be overwritten below; say where it goes instead
+            raise CorkitError("the cost limit is a run option: use --cost-limit (per-step d), not --set cost_limit")
         if key not in known:
             raise CorkitError(f"unknown hyperparameter '{key}' for {config.algo}; known: {', '.join(sorted(known))}")
         default = getattr(cls(), key)

@@ -102,6 +102,8 @@ def test_set_overrides_go_to_every_owner_or_to_the_named_algorithm():
     assert lc.overrides_for("cpo", items) == {"n_steps": 4000}                # risk is TRC's alone
     with pytest.raises(SystemExit, match="no such hyperparameter for trc"):
         lc.overrides_for("trc", ["trc.nsteps=1"])
+    with pytest.raises(SystemExit, match="the cost limit is --cost-limit"):
+        lc.overrides_for("trc", ["trc.cost_limit=0.02"])
     with pytest.raises(SystemExit, match="unknown algorithm 'sac'"):
         lc.main(["--set", "sac.n_steps=1", "--out", "/nonexistent/never-written"])
 
@@ -110,7 +112,7 @@ def test_algos_restricts_the_check_and_its_cor_runs(serial_run, tmp_path):
     out, _ = serial_run
     sub = tmp_path / "sub"
     args = _args(sub, jobs=1)
-    code = _script().main([*args, "--algos", "trc", "cpo", "--store", str(out / "store")])
+    code = _script().main([*args, "--algos", "trc", "cpo", "trc-cor", "--store", str(out / "store")])
     text = (sub / "learning_check.md").read_text()
     assert sorted(_table(text)) == [("cpo", "no"), ("trc", "no"), ("trc", "yes")]
     assert sorted(p.name for p in sub.iterdir() if p.is_dir()) == ["cpo-s0", "trc-cor-s0", "trc-s0"]
@@ -126,5 +128,13 @@ def test_algos_restricts_the_check_and_its_cor_runs(serial_run, tmp_path):
 
 def test_cor_runs_without_their_experts_need_a_store(tmp_path):
     with pytest.raises(SystemExit, match="the CoR runs need a store: pass --store"):
-        _script().main([*_args(tmp_path / "x", jobs=1), "--algos", "trc"])
+        _script().main([*_args(tmp_path / "x", jobs=1), "--algos", "trc", "trc-cor"])
     assert not (tmp_path / "x").exists()  # refused before anything trained
+
+
+def test_a_single_variant_trained_at_another_cost_limit(tmp_path):
+    tight = tmp_path / "tight"
+    _script().main([*_args(tight, jobs=1), "--algos", "trc", "--cost-limit", "0.01"])
+    assert sorted(p.name for p in tight.iterdir() if p.is_dir()) == ["trc-s0"]
+    assert "cost_limit = 0.01" in (tight / "trc-s0" / "config.toml").read_text()
+    assert "per-step threshold d = 0.01" in (tight / "learning_check.md").read_text()
