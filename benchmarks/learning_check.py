@@ -289,7 +289,7 @@ def write_table(args, runs: dict, store: str | None, argv: list[str], started: f
         checks.append((f"{algo.upper()} evaluation cost near or below {budget:g} (≤ 1.2 × budget)",
                        c <= 1.2 * budget, c))
     lines += ["", "| check | passed | value |", "| --- | --- | ---: |"]
-    lines += [f"| {name} | {'not run' if math.isnan(v) else 'yes' if ok else 'NO'} | {v:.2f} |"
+    lines += [f"| {name} | not run | — |" if math.isnan(v) else f"| {name} | {'yes' if ok else 'NO'} | {v:.2f} |"
               for name, ok, v in checks]
     missing = [run_name(*key) for key in planned(args) if key not in runs]
     if missing:

@@ -116,7 +116,7 @@ def test_algos_restricts_the_check_and_its_cor_runs(serial_run, tmp_path):
     text = (sub / "learning_check.md").read_text()
     assert sorted(_table(text)) == [("cpo", "no"), ("trc", "no"), ("trc", "yes")]
     assert sorted(p.name for p in sub.iterdir() if p.is_dir()) == ["cpo-s0", "trc-cor-s0", "trc-s0"]
-    assert "| TRPO return clearly positive (> 1) | not run |" in text
+    assert "| TRPO return clearly positive (> 1) | not run | — |" in text
     # Exit status reflects only the checks that ran.
     passed = [row.split("|")[2].strip() for row in text.splitlines() if row.startswith("| TRC evaluation")
               or row.startswith("| CPO evaluation")]
