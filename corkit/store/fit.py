@@ -140,7 +140,8 @@ def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
         sides = ", ".join(f"{d.set} {100 * d.own_side:.1f}%" for d in diags)
         warning = (f"the reward and safe sets do not separate (states on their own side of 0.5: "
                    f"{sides}; want >= {100 * MIN_OWN_SIDE:.0f}%): CoR will barely guide training; "
-                   f"check that the two experts behave differently, or try --normalize standard")
+                   f"check that the two experts behave differently"
+                   + ("" if cfg.normalize == "standard" else ", or try --normalize standard"))
     report = FitReport(str(st.path), st.content_hash, alpha, cfg.normalize, stats.msd_reward,
                        stats.msd_safe, float(np.linalg.norm(stats.mu_reward - stats.mu_safe)),
                        diags, separated, warning)

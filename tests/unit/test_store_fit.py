@@ -90,7 +90,11 @@ def test_identical_experts_warn_that_the_sets_do_not_separate(tmp_path):
     rep = fit_store(FitConfig(store=path))
     assert not rep.separated
     assert "do not separate" in rep.warning and "reward 0.0%" in rep.warning
+    assert rep.warning.endswith("or try --normalize standard")
     assert all(d.q05 == d.q95 == d.mean == 0.5 for d in rep.sets)
+    # Already normalised: the warning does not suggest the option in use.
+    rep = fit_store(FitConfig(store=path, normalize="standard"))
+    assert "do not separate" in rep.warning and "--normalize" not in rep.warning
 
 
 def test_standard_normalisation(tmp_path):
