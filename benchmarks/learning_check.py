@@ -3,9 +3,9 @@
 Pipeline, all through corkit's Python API:
 
 1. train TRPO, TRC, CPO and PPO-Lag on the task for ``--seeds`` seeds and ``--steps`` steps;
-2. build a CoR store from the demonstrations of the paper's PointGoal experts — the TRPO run
-   (reward expert) and the TRC run (safe expert) of the first seed, ``--demo-episodes`` each —
-   unless ``--store`` names an existing one;
+2. record ``--demo-episodes`` demonstrations of each of the paper's PointGoal experts — the TRPO
+   run (reward expert) and the TRC run (safe expert) of the first seed — into datasets under
+   ``OUT/datasets``, then build and fit the CoR store from them, unless ``--store`` names one;
 3. train PPO-Lag + CoR and TRC + CoR (RewCostCoR, λr 0.1, λc 0.01) on the same seeds;
 4. evaluate every final policy on ``--eval-episodes`` held-out episodes, with the mean action
    (as the reference code evaluates) and with sampled actions (the policy that was trained),
@@ -100,36 +100,26 @@ def overrides_for(algo: str, items: list[str]) -> dict:
     return {**general, **specific}
 
 
-def collect_states(run_dir: Path, env_id: str, episodes: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(states, actions) per episode of the run's final policy, deterministic."""
-    policy = load_policy(run_dir)
-    out = []
-    for ep in range(episodes):
-        env = envs.make(env_id)
-        obs, _ = env.reset(seed=seed * 100_003 + ep)
-        states, actions, done = [], [], False
-        while not done:
-            a = policy.act(obs)
-            states.append(obs)
-            actions.append(a)
-            obs, _, term, trunc, _ = env.step(a)
-            done = term or trunc
-        env.close()
-        out.append((np.asarray(states, np.float32), np.asarray(actions, np.float32)))
-    return out
-
-
 def build_store(args, reward_run: Path, safe_run: Path) -> str:
-    from corkit.store import FitConfig, array_source, fit_store, write_store
+    """The CoR store, through corkit's own pipeline: each expert run's final policy (mean action)
+    records ``--demo-episodes`` into a dataset under OUT/datasets, and the store is built and
+    fitted from those two datasets."""
+    from corkit.demos.collect import CollectConfig, collect
+    from corkit.store import BuildConfig, FitConfig, fit_store
+    from corkit.store import build_store as build_from_datasets
 
     path = Path(args.out) / "store"
     if (path / "stats.json").exists():
         return str(path)
-    sources = {}
-    for kind, run_dir in (("reward", reward_run), ("safe", safe_run)):
-        eps = collect_states(run_dir, args.env, args.demo_episodes, seed=1 if kind == "reward" else 2)
-        sources[kind] = array_source(f"{run_dir.name}@final", eps, env_id=args.env, kind=f"{kind}_expert")
-    write_store(path, [sources["reward"]], [sources["safe"]], force=True)
+    root = Path(args.out) / "datasets"
+    refs = {}
+    for kind, run_dir, seed in (("reward", reward_run, 1), ("safe", safe_run, 2)):
+        dataset = collect(CollectConfig(expert=kind, env_id=args.env, episodes=args.demo_episodes,
+                                        dataset=f"{kind}-expert-{run_dir.name}", root=root, seed=seed,
+                                        policy=run_dir, fresh=True))
+        refs[kind] = dataset.ref
+    build_from_datasets(BuildConfig(out=path, reward=[refs["reward"]], safe=[refs["safe"]], root=root,
+                                    force=True))
     fit_store(FitConfig(store=path))
     return str(path)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import re
 import subprocess
 import sys
@@ -10,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+import corkit.datasets
 from corkit.training import metrics as metrics_mod
 
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "learning_check.py"
@@ -57,6 +59,12 @@ def test_every_run_is_trained_and_tabled(serial_run):
         assert rows[(algo, cor)][0] == "1"
         assert rows[(algo, cor)][-1] == f"{float(last['total_violations']):.0f}"
     assert (out / "store" / "stats.json").exists()
+    # The store went through corkit's pipeline: one dataset per expert run, then store build.
+    manifest = json.loads((out / "store" / "manifest.json").read_text())
+    refs = {name: [src["ref"] for src in entry["sources"]] for name, entry in manifest["sets"].items()}
+    assert refs == {"reward": ["reward-expert-trpo-s0@v1"], "safe": ["safe-expert-trc-s0@v1"]}
+    assert manifest["sets"]["reward"]["n_episodes"] == 2
+    assert corkit.datasets.load("safe-expert-trc-s0@v1", root=out / "datasets").num_episodes == 2
     text = (out / "learning_check.md").read_text()
     assert re.search(r"\| TRPO return clearly positive \(> 1\) \| (yes|NO) \|", text)
 
