@@ -1,15 +1,14 @@
 """``corkit bench envs`` and the README's first command on a navigation task (no timing asserts)."""
 
-import json
-
 import corkit.envs as envs
+
+from cli_helpers import json_output
 
 
 def test_bench_envs_json_rows(cli):
     res = cli("bench", "envs", "--steps", "60", "--tasks", "point-goal1,car-button1", "--rounds", "2",
               "--resets", "2", "--json")
-    assert res.exit_code == 0, res.output
-    out = json.loads(res.output[res.output.index("{"):])
+    out = json_output(res)
     rows = {r["task"]: r for r in out["rows"]}
     assert set(rows) == {"raw MuJoCo point (reference)", "raw MuJoCo car (reference)", "point-goal1", "car-button1"}
     for task in ("point-goal1", "car-button1"):
@@ -37,6 +36,5 @@ def test_bench_envs_rejects_non_navigation_tasks(cli):
 
 def test_envs_check_point_goal1(cli):
     res = cli("envs", "check", "point-goal1", "-n", "1", "--json")
-    assert res.exit_code == 0, res.output
-    out = json.loads(res.output[res.output.index("{"):])
+    out = json_output(res)
     assert out["obs_dim"] == 24 and out["act_dim"] == 2 and out["steps"] == 1000

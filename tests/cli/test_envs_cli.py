@@ -1,5 +1,7 @@
 import json
 
+from cli_helpers import json_output
+
 
 def test_help_lists_subcommands(cli):
     res = cli("--help")
@@ -29,6 +31,5 @@ def test_invalid_option_is_usage_error(cli):
 
 def test_envs_check_json(cli):
     res = cli("envs", "check", "toy-cmdp", "-n", "2", "--json")
-    assert res.exit_code == 0, res.output
-    out = json.loads(res.output[res.output.index("{"):])
+    out = json_output(res)
     assert out["steps"] == 100 and out["episodes"] == 2 and out["obs_dim"] == 2

@@ -1,12 +1,10 @@
 """``corkit train`` as a user calls it: one-line errors, a tiny run, --json, --resume."""
 
-import json
-
 import numpy as np
 
 from corkit.training import metrics as metrics_mod
 from corkit.training import shaping
-from cli_helpers import one_error_line
+from cli_helpers import json_output, one_error_line
 
 TINY = ["--set", "n_steps=100", "--set", "hidden_sizes=[16, 16]", "--set", "value_epochs=2",
         "--no-tensorboard", "--threads", "1", "--num-envs", "2"]
@@ -46,8 +44,7 @@ def test_train_json_then_resume_to_a_longer_budget(cli, tmp_path):
     run = tmp_path / "runs" / "cpo"
     res = cli("train", "--algo", "cpo", "--env", "toy-cmdp", "--steps", "200", "--seed", "3", "--out", run,
               "--cost-limit", "0.2", *TINY, "--json")
-    assert res.exit_code == 0, res.output
-    payload = json.loads(res.output[res.output.index("{"):])
+    payload = json_output(res)
     assert payload["iteration"] == 2 and payload["env_steps"] == 200 and payload["run"] == str(run)
     assert "cost_limit = 0.2" in (run / "config.toml").read_text()
     res = cli("train", "--resume", run, "--steps", "400")
