@@ -17,7 +17,9 @@ Pipeline, all through corkit's Python API:
 
 ``--algos`` restricts the check to some of its runs (``trc``, ``trc-cor``, …); CoR runs without
 the TRPO and TRC runs need ``--store``. ``--cost-limit d`` changes every run's per-step
-threshold (e.g. to test whether CoR acts as a tighter budget). ``--jobs N`` trains N runs at once in separate processes (one torch thread each); the two
+threshold (e.g. to test whether CoR acts as a tighter budget).
+
+``--jobs N`` trains N runs at once in separate processes (one torch thread each); the two
 expert runs of the first seed go first so that the store is built while the rest train.
 
     python benchmarks/learning_check.py --steps 1000000 --seeds 0 1 2 --out runs/learning-check

@@ -92,21 +92,22 @@ class PolicyChange:
     def __init__(self, policy: GaussianPolicy, obs: torch.Tensor, actions: torch.Tensor):
         self.policy, self.obs, self.actions = policy, obs, actions
         with torch.no_grad():
-            self.old_mean, self.old_std = policy(obs)
-            self.old_logp = torch.distributions.Normal(self.old_mean, self.old_std).log_prob(actions).sum(-1)
+            self.old = policy.distribution(obs)
+            self.old_logp = self.old.log_prob(actions).sum(-1)
+
+    def _kl(self, new: torch.distributions.Normal) -> torch.Tensor:
+        return gaussian_kl(self.old.loc, self.old.scale, new.loc, new.scale)
 
     def __call__(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(ratio per sample, mean KL), both differentiable."""
-        mean, std = self.policy(self.obs)
-        ratio = torch.exp(torch.distributions.Normal(mean, std).log_prob(self.actions).sum(-1) - self.old_logp)
-        return ratio, gaussian_kl(self.old_mean, self.old_std, mean, std)
+        new = self.policy.distribution(self.obs)
+        return torch.exp(new.log_prob(self.actions).sum(-1) - self.old_logp), self._kl(new)
 
     @torch.no_grad()
     def kl_and_entropy(self) -> tuple[float, float]:
         """The KL now and the policy's mean entropy on the batch's states."""
-        mean, std = self.policy(self.obs)
-        entropy = torch.distributions.Normal(mean, std).entropy().sum(-1).mean()
-        return float(gaussian_kl(self.old_mean, self.old_std, mean, std)), float(entropy)
+        new = self.policy.distribution(self.obs)
+        return float(self._kl(new)), float(new.entropy().sum(-1).mean())
 
 
 class ValueNet(nn.Module):
