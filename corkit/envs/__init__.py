@@ -33,5 +33,7 @@ register(
 # The native MuJoCo Safety-Gym tasks register here too; importing the package stays cheap
 # (factories load MuJoCo only when a task is made).
 import corkit.envs.nav  # noqa: E402,F401
+import corkit.envs.jackal  # noqa: E402,F401  (pybullet: loaded when a task is made)
+import corkit.envs.driving  # noqa: E402,F401  (highway-env, MetaDrive: loaded when made)
 
 __all__ = ["EnvSpec", "INFO_KEYS", "ids", "make", "register", "spec", "specs"]

@@ -16,6 +16,7 @@ same whether the env is local, vectorised or wrapped.
 
 from __future__ import annotations
 
+import importlib
 from typing import Callable, Protocol
 
 import numpy as np
@@ -82,14 +83,28 @@ CONTROLLERS: dict[str, dict[str, Callable[[str], Controller]]] = {
 }
 
 
+# Families whose controllers live beside their simulator: the module exposes its own
+# ``CONTROLLERS`` table (name → factory(env_id)) and is imported only when asked for, so that
+# listing controllers never loads pybullet or highway-env.
+FAMILY_MODULES: dict[str, str] = {
+    "jackal": "corkit.envs.jackal.controllers",
+    "driving": "corkit.envs.driving.controllers",
+}
+
+
+def _table(family: str) -> dict[str, Callable[[str], Controller]]:
+    if family in FAMILY_MODULES:
+        return importlib.import_module(FAMILY_MODULES[family]).CONTROLLERS
+    return CONTROLLERS.get(family, {})
+
+
 def names(env_id: str) -> list[str]:
     """Controller names available for a task."""
-    return sorted(CONTROLLERS.get(spec(env_id).family, {}))
+    return sorted(_table(spec(env_id).family))
 
 
 def make_controller(name: str, env_id: str) -> Controller:
-    family = spec(env_id).family
-    table = CONTROLLERS.get(family, {})
+    table = _table(spec(env_id).family)
     if name not in table:
         known = ", ".join(sorted(table)) or "none"
         raise UnknownIdError(f"unknown controller '{name}' for task '{env_id}'; known: {known}")

@@ -1,0 +1,1 @@
+"""Safe driving tasks (highway-env, MetaDrive); registers nothing yet."""

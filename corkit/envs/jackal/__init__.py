@@ -1,0 +1,1 @@
+"""Jackal (pybullet) tasks; registers nothing yet."""
