@@ -25,7 +25,7 @@ and push it into their own :class:`ReplayBuffer`, a ring buffer of flat transiti
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -74,6 +74,9 @@ class Rollout:
     terminated: np.ndarray   # (T, N) bool
     dones: np.ndarray        # (T, N) bool, terminated or truncated
     next_obs: np.ndarray     # (T, N, obs_dim) float32, final obs on episode end
+    # What an algorithm's ``explore`` returned beside the actions, stacked (T, N, …): e.g. the
+    # pre-tanh sample and the behaviour log-prob an off-policy algorithm keeps in its replay.
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def num_steps(self) -> int:
