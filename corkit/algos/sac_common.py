@@ -1,0 +1,311 @@
+"""Pieces the soft actor-critic family shares (SAC-Lag, BC-SAC, WCSAC), each tested alone.
+
+**Soft Bellman target.** SAC (Haarnoja et al. 2018) learns the soft Q-function of the
+entropy-regularised return Σ γᵗ (r_t + α·H(π(·|s_t))). With a′ ~ π(·|s′) one sample of the
+next state's soft value is Q(s′, a′) − α·log π(a′|s′), so the regression target of Q(s, a) is
+
+    y = r + γ·(1 − terminated)·( min_i Q̄_i(s′, a′) − α·log π(a′|s′) ),
+
+Q̄ the target networks; the min over two critics (clipped double Q, Fujimoto et al. 2018)
+counters the overestimation that maximising over noisy estimates creates. Only a true
+terminal stops the bootstrap; a time-limit truncation bootstraps from the final observation
+(the ``Rollout`` contract). A cost critic uses the same target with α = 0 (the entropy bonus
+is a reward, not a cost): y_c = c + γ·(1 − terminated)·Q̄_c(s′, a′).
+
+**Polyak averaging.** After each actor step the target networks move a fraction τ towards
+the online ones, θ̄ ← (1 − τ)·θ̄ + τ·θ (τ = 0.005 ⇔ "polyak 0.995"), so the targets change
+slowly and the regression does not chase itself.
+
+**Entropy temperature.** α is tuned so that the policy's entropy stays near a target H̄
+(−|A| by default): minimising E[−log α · (log π(a|s) + H̄)] over log α moves α up when the
+entropy −E[log π] has fallen below H̄ and down when it is above (gradient −E[log π + H̄]).
+
+**Episode costs.** The Lagrangian multipliers of SAC-Lag and BC-SAC are driven by measured
+episode cost sums against the budget d·T. A rollout holds pieces of episodes, so
+:func:`finished_episodes` carries each env's running sum and length across rollouts and
+returns the sums of the episodes that ended inside this one; :class:`EpisodeCosts` keeps that
+carry (and what finished since the multiplier last looked) in the algorithm's state.
+
+**Experience.** :class:`Experience` owns the replay, the env-step counter, the warm-up and
+the update budget: every collected step earns ``updates_per_step`` gradient steps once the
+warm-up is over (fractions carry over), so ``n_steps`` collected steps between ``update``
+calls give ``updates_per_step · n_steps`` gradient steps, as in SAC's "one update per step"
+done in blocks. The replay is created at the first rollout, when the number of envs is known.
+
+**Policy.** :class:`TanhGaussianActor`: a state-dependent Gaussian over u, squashed a = tanh(u)
+into [−1, 1]; log π(a|s) = log N(u; μ, σ) − Σ log(1 − tanh²u), computed stably as
+log(1 − tanh²u) = 2·(log 2 − u − softplus(−2u)). Noise comes from the algorithm's own
+``torch.Generator`` so that a run and a resumed run draw the same samples.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from corkit.algos.buffers import ReplayBuffer, Rollout
+from corkit.algos.nets import mlp
+from corkit.errors import CorkitError
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+
+def require(ok: bool, message: str) -> None:
+    """Config validation: a one-line CorkitError when ``ok`` is false."""
+    if not ok:
+        raise CorkitError(message)
+
+
+def check_hidden_sizes(name: str, hidden: Sequence[int]) -> tuple[int, ...]:
+    sizes = tuple(int(h) for h in hidden)
+    require(len(sizes) >= 1 and all(h >= 1 for h in sizes),
+            f"{name}: hidden_sizes must be one or more positive layer widths (got {list(hidden)})")
+    return sizes
+
+
+# ------------------------------------------------------------------ targets
+def soft_bellman_target(rewards: torch.Tensor, terminated: torch.Tensor, next_q: torch.Tensor,
+                        next_logp: torch.Tensor, gamma: float, alpha: float) -> torch.Tensor:
+    """r + γ·(1 − terminated)·(next_q − α·next_logp), all shaped (B,); α = 0 for a cost critic."""
+    not_term = 1.0 - terminated.to(next_q.dtype)
+    return rewards.to(next_q.dtype) + gamma * not_term * (next_q - alpha * next_logp)
+
+
+@torch.no_grad()
+def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """θ̄ ← (1 − τ)·θ̄ + τ·θ for every parameter and floating buffer, in place."""
+    for t, s in zip(target.parameters(), source.parameters()):
+        t.mul_(1.0 - tau).add_(s, alpha=tau)
+    for t, s in zip(target.buffers(), source.buffers()):
+        if t.is_floating_point():
+            t.mul_(1.0 - tau).add_(s, alpha=tau)
+
+
+def frozen_copy(net: nn.Module) -> nn.Module:
+    """A target network: a deep copy with gradients off."""
+    target = copy.deepcopy(net)
+    target.requires_grad_(False)
+    return target
+
+
+# ------------------------------------------------------------------ networks
+class QEnsemble(nn.Module):
+    """``n`` independent MLP critics over (s, a); ``forward`` returns shape (n, B)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256), n: int = 2,
+                 activation: str = "relu"):
+        super().__init__()
+        self.nets = nn.ModuleList(mlp(obs_dim + act_dim, hidden, 1, activation) for _ in range(n))
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([obs, actions], dim=-1)
+        return torch.stack([net(x).squeeze(-1) for net in self.nets])
+
+
+def tanh_log_det(u: torch.Tensor) -> torch.Tensor:
+    """Σ log(1 − tanh²u) over the last axis, without cancellation for large |u|."""
+    return (2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))).sum(-1)
+
+
+class TanhGaussianActor(nn.Module):
+    """obs → (μ, log σ) by one MLP; a = tanh(μ + σ·ε). Until ``corkit/algos/squashed.py``
+    (the shared tanh-Gaussian policy) lands, the SAC family uses this one."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256), activation: str = "relu"):
+        super().__init__()
+        self.act_dim = int(act_dim)
+        self.net = mlp(obs_dim, hidden, 2 * act_dim, activation, out_gain=0.01)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.net(obs).split(self.act_dim, dim=-1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised (a, log π(a|s)); gradients flow through a."""
+        mean, log_std = self(obs)
+        eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
+        u = mean + log_std.exp() * eps
+        logp = (-0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1) - tanh_log_det(u)
+        return torch.tanh(u), logp
+
+    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self(obs)[0])
+
+    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor, clip: float = 1e-6) -> torch.Tensor:
+        """log π(a|s) of given actions in [−1, 1], at u = atanh(a clipped to ±(1 − clip))."""
+        mean, log_std = self(obs)
+        u = torch.atanh(actions.clamp(-1.0 + clip, 1.0 - clip))
+        z = (u - mean) / log_std.exp()
+        return (-0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1) - tanh_log_det(u)
+
+
+# ------------------------------------------------------------------ temperature
+class EntropyTemperature:
+    """α = exp(log α), tuned by Adam towards the target entropy (see the module docstring)."""
+
+    def __init__(self, init: float, lr: float, target_entropy: float):
+        if init <= 0:
+            raise ValueError(f"the entropy temperature starts positive, got {init}")
+        self.target_entropy = float(target_entropy)
+        self.log_alpha = torch.tensor(math.log(init), requires_grad=True)
+        self.optimizer = torch.optim.Adam([self.log_alpha], lr=lr)
+
+    @property
+    def value(self) -> float:
+        return float(self.log_alpha.detach().exp())
+
+    def update(self, logp: torch.Tensor) -> float:
+        """One step from the log-probabilities of fresh policy samples; returns the new α."""
+        loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        return self.value
+
+    def state_dict(self) -> dict:
+        return {"log_alpha": self.log_alpha.detach().clone(), "optimizer": copy.deepcopy(self.optimizer.state_dict())}
+
+    def load_state_dict(self, state: dict) -> None:
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.optimizer.load_state_dict(state["optimizer"])
+
+
+# ------------------------------------------------------------------ episode costs
+def finished_episodes(costs: np.ndarray, dones: np.ndarray, carry_cost: np.ndarray, carry_len: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Cost sums and lengths of the episodes that end in ``costs``/``dones`` (T, N).
+
+    ``carry_cost``/``carry_len`` (N,) are each env's running episode from earlier rollouts.
+    Returns (sums, lengths) of the finished episodes in (t, env) order, and the new carry.
+    """
+    acc, length = np.asarray(carry_cost, np.float64).copy(), np.asarray(carry_len, np.int64).copy()
+    sums, lengths = [], []
+    for t in range(costs.shape[0]):
+        acc += costs[t]
+        length += 1
+        ended = np.flatnonzero(dones[t])
+        sums.extend(acc[ended])
+        lengths.extend(length[ended])
+        acc[ended], length[ended] = 0.0, 0
+    return np.asarray(sums, np.float64), np.asarray(lengths, np.int64), acc, length
+
+
+class EpisodeCosts:
+    """Per-env running episode costs, and the episodes finished since the last ``pop``."""
+
+    def __init__(self) -> None:
+        self.carry_cost = np.zeros(0)
+        self.carry_len = np.zeros(0, np.int64)
+        self.pending_cost, self.pending_len, self.pending_count = 0.0, 0, 0
+        self.total_len, self.total_count = 0, 0
+
+    def add(self, rollout: Rollout) -> None:
+        n = rollout.costs.shape[1]
+        if self.carry_cost.shape != (n,):
+            self.carry_cost, self.carry_len = np.zeros(n), np.zeros(n, np.int64)
+        sums, lengths, self.carry_cost, self.carry_len = finished_episodes(
+            rollout.costs, rollout.dones, self.carry_cost, self.carry_len)
+        self.pending_cost += float(sums.sum())
+        self.pending_len += int(lengths.sum())
+        self.pending_count += len(sums)
+        self.total_len += int(lengths.sum())
+        self.total_count += len(sums)
+
+    @property
+    def mean_length(self) -> float:
+        """Mean length of every episode finished so far (inf before the first)."""
+        return self.total_len / self.total_count if self.total_count else math.inf
+
+    def pop(self) -> tuple[float, float] | None:
+        """(mean cost, mean length) of the episodes finished since the last pop, or None."""
+        if self.pending_count == 0:
+            return None
+        out = (self.pending_cost / self.pending_count, self.pending_len / self.pending_count)
+        self.pending_cost, self.pending_len, self.pending_count = 0.0, 0, 0
+        return out
+
+    def state_dict(self) -> dict:
+        return {"carry_cost": torch.from_numpy(self.carry_cost.copy()),
+                "carry_len": torch.from_numpy(self.carry_len.copy()),
+                "pending_cost": self.pending_cost, "pending_len": self.pending_len,
+                "pending_count": self.pending_count, "total_len": self.total_len, "total_count": self.total_count}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.carry_cost = state["carry_cost"].numpy().astype(np.float64)
+        self.carry_len = state["carry_len"].numpy().astype(np.int64)
+        self.pending_cost, self.pending_len = float(state["pending_cost"]), int(state["pending_len"])
+        self.pending_count = int(state["pending_count"])
+        self.total_len, self.total_count = int(state["total_len"]), int(state["total_count"])
+
+
+# ------------------------------------------------------------------ experience
+class Experience:
+    """Replay + env-step counter + warm-up + update budget of an off-policy learner."""
+
+    def __init__(self, obs_dim: int, act_dim: int, capacity: int, warmup_steps: int, updates_per_step: float):
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.capacity, self.warmup_steps = int(capacity), int(warmup_steps)
+        self.updates_per_step = float(updates_per_step)
+        self.replay: ReplayBuffer | None = None
+        self.env_steps = 0
+        self.credit = 0.0
+        self.gradient_steps = 0
+
+    @property
+    def warming_up(self) -> bool:
+        return self.env_steps < self.warmup_steps
+
+    def add(self, rollout: Rollout) -> int:
+        """Store ``rollout``; returns the number of gradient steps due now (0 in warm-up)."""
+        if self.replay is None:
+            self.replay = ReplayBuffer(self.capacity, self.obs_dim, self.act_dim)
+        self.replay.add_rollout(rollout)
+        self.env_steps += rollout.num_steps
+        if self.warming_up:
+            return 0
+        self.credit += self.updates_per_step * rollout.num_steps
+        due = int(math.floor(self.credit))
+        self.credit -= due
+        return due
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        assert self.replay is not None
+        return self.replay.sample(batch_size, generator)
+
+    def state_dict(self) -> dict:
+        return {"replay": self.replay.state_dict() if self.replay is not None else {},
+                "env_steps": self.env_steps, "credit": self.credit, "gradient_steps": self.gradient_steps}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.replay = None
+        if state["replay"]:
+            self.replay = ReplayBuffer(self.capacity, self.obs_dim, self.act_dim)
+            self.replay.load_state_dict(state["replay"])
+        self.env_steps, self.credit = int(state["env_steps"]), float(state["credit"])
+        self.gradient_steps = int(state["gradient_steps"])
+
+
+def make_generator() -> torch.Generator:
+    """An algorithm's own generator, seeded from the global torch RNG (the run's seed)."""
+    return torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,)).item()))
+
+
+def uniform_actions(n: int, act_dim: int, generator: torch.Generator) -> torch.Tensor:
+    """Warm-up actions: uniform in the box [−1, 1]^act_dim."""
+    return torch.rand((n, act_dim), generator=generator) * 2.0 - 1.0
+
+
+def mean_stats(rows: list[dict[str, float]], keys: Sequence[str]) -> dict[str, float]:
+    """Per-key mean over the gradient steps that reported it (nan when none did)."""
+    out = {}
+    for k in keys:
+        vals = [r[k] for r in rows if k in r]
+        out[k] = float(np.mean(vals)) if vals else math.nan
+    return out
