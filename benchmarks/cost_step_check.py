@@ -31,7 +31,7 @@ from corkit.algos.buffers import RolloutBuffer
 from corkit.algos.nets import PolicyChange
 from corkit.errors import CorkitError
 from corkit.evaluate import evaluate_policy
-from corkit.train import TrainConfig, load_policy
+from corkit.training import TrainConfig, load_policy
 from corkit.training import checkpoint as ckpt
 from corkit.training.collector import Collector
 from corkit.training.config import algo_config

@@ -48,7 +48,7 @@ import numpy as np
 
 from corkit import algos, envs
 from corkit.evaluate import evaluate_policy
-from corkit.train import CorConfig, TrainConfig, load_policy, resume, train
+from corkit.training import CorConfig, TrainConfig, load_policy, resume, train
 from corkit.training import checkpoint as ckpt
 from corkit.training import metrics as metrics_mod
 from corkit.training.config import parse_overrides
@@ -106,7 +106,7 @@ def build_store(args, reward_run: Path, safe_run: Path) -> str:
     """The CoR store, through corkit's own pipeline: each expert run's final policy (mean action)
     records ``--demo-episodes`` into a dataset under OUT/datasets, and the store is built and
     fitted from those two datasets."""
-    from corkit.demos.collect import CollectConfig, collect
+    from corkit.datasets.collect import CollectConfig, collect
     from corkit.store import BuildConfig, FitConfig, fit_store
     from corkit.store import build_store as build_from_datasets
 
@@ -117,6 +117,7 @@ def build_store(args, reward_run: Path, safe_run: Path) -> str:
     refs = {}
     for kind, run_dir, seed in (("reward", reward_run, 1), ("safe", safe_run, 2)):
         dataset = collect(CollectConfig(expert=kind, env_id=args.env, episodes=args.demo_episodes,
+                                        policy_loader=load_policy,
                                         dataset=f"{kind}-expert-{run_dir.name}", root=root, seed=seed,
                                         policy=run_dir, fresh=True))
         refs[kind] = dataset.ref

@@ -17,6 +17,7 @@ _ALGORITHMS = {
     "trc": "corkit.algos.trc:TRC",
     "cpo": "corkit.algos.cpo:CPO",
     "ppo-lag": "corkit.algos.ppo_lag:PPOLag",
+    "sac-lag": "corkit.algos.sac_lag:SACLag",
 }
 
 

@@ -26,11 +26,13 @@ episode cost sums against the budget d·T. A rollout holds pieces of episodes, s
 returns the sums of the episodes that ended inside this one; :class:`EpisodeCosts` keeps that
 carry (and what finished since the multiplier last looked) in the algorithm's state.
 
-**Experience.** :class:`Experience` owns the replay, the env-step counter, the warm-up and
-the update budget: every collected step earns ``updates_per_step`` gradient steps once the
-warm-up is over (fractions carry over), so ``n_steps`` collected steps between ``update``
-calls give ``updates_per_step · n_steps`` gradient steps, as in SAC's "one update per step"
-done in blocks. The replay is created at the first rollout, when the number of envs is known.
+**Experience.** :class:`Experience` owns the replay (a :class:`~corkit.algos.replay.SegmentReplay`
+read by uniform transitions), the env-step counter, the warm-up and the update budget: every
+collected step earns ``updates_per_step`` gradient steps once the warm-up is over (fractions
+carry over), so ``n_steps`` collected steps between ``update`` calls give
+``updates_per_step · n_steps`` gradient steps, as in SAC's "one update per step" done in
+blocks. The replay is created at the first rollout, when the number of envs is known; it
+holds ``replay_size // num_envs`` transitions per env.
 
 **Policy.** :class:`TanhGaussianActor`: a state-dependent Gaussian over u, squashed a = tanh(u)
 into [−1, 1]; log π(a|s) = log N(u; μ, σ) − Σ log(1 − tanh²u), computed stably as
@@ -48,8 +50,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from corkit.algos.buffers import ReplayBuffer, Rollout
+from corkit.algos.buffers import Rollout
 from corkit.algos.nets import mlp
+from corkit.algos.replay import SegmentReplay
 from corkit.errors import CorkitError
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
@@ -253,10 +256,14 @@ class Experience:
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self.capacity, self.warmup_steps = int(capacity), int(warmup_steps)
         self.updates_per_step = float(updates_per_step)
-        self.replay: ReplayBuffer | None = None
+        self.replay: SegmentReplay | None = None
         self.env_steps = 0
         self.credit = 0.0
         self.gradient_steps = 0
+
+    def _make_replay(self, num_envs: int) -> SegmentReplay:
+        """``capacity`` transitions in all, split evenly over the envs (no extras: SAC needs none)."""
+        return SegmentReplay(max(1, self.capacity // num_envs), num_envs, self.obs_dim, self.act_dim, extras={})
 
     @property
     def warming_up(self) -> bool:
@@ -265,8 +272,8 @@ class Experience:
     def add(self, rollout: Rollout) -> int:
         """Store ``rollout``; returns the number of gradient steps due now (0 in warm-up)."""
         if self.replay is None:
-            self.replay = ReplayBuffer(self.capacity, self.obs_dim, self.act_dim)
-        self.replay.add_rollout(rollout)
+            self.replay = self._make_replay(rollout.rewards.shape[1])
+        self.replay.append(rollout)
         self.env_steps += rollout.num_steps
         if self.warming_up:
             return 0
@@ -277,17 +284,18 @@ class Experience:
 
     def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
         assert self.replay is not None
-        return self.replay.sample(batch_size, generator)
+        return self.replay.sample_transitions(batch_size, generator)
 
     def state_dict(self) -> dict:
         return {"replay": self.replay.state_dict() if self.replay is not None else {},
                 "env_steps": self.env_steps, "credit": self.credit, "gradient_steps": self.gradient_steps}
 
     def load_state_dict(self, state: dict) -> None:
+        replay = state["replay"]
         self.replay = None
-        if state["replay"]:
-            self.replay = ReplayBuffer(self.capacity, self.obs_dim, self.act_dim)
-            self.replay.load_state_dict(state["replay"])
+        if replay and int(replay["num_envs"]) > 0:
+            self.replay = self._make_replay(int(replay["num_envs"]))
+            self.replay.load_state_dict(replay)
         self.env_steps, self.credit = int(state["env_steps"]), float(state["credit"])
         self.gradient_steps = int(state["gradient_steps"])
 

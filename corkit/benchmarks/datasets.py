@@ -20,9 +20,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from corkit.demos import format as fmt
-from corkit.demos.api import load
-from corkit.demos.catalog import open_catalog
+from corkit.datasets import lerobot as fmt
+from corkit.datasets.catalog import load
+from corkit.datasets.catalog import open_catalog
 
 WRITE_TARGET = 50_000  # frames/s
 READ_TARGET = 1_000_000  # frames/s

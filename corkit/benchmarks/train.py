@@ -3,7 +3,7 @@
 Measured in one process, on the same task and number of envs:
 
 * the reference: the vector env stepped with uniformly random actions (no policy, no CoR);
-* a PPO-Lag run with CoR (``corkit.train.train``, default 2×512 networks unless overridden),
+* a PPO-Lag run with CoR (``corkit.training.train``, default 2×512 networks unless overridden),
   whose ``metrics.csv`` splits each iteration into collection, update and CoR time.
 
 Reported: env steps/s of training *including* updates, the ratio of that to the raw

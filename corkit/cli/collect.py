@@ -9,8 +9,9 @@ import numpy as np
 import typer
 
 from corkit.cli.common import console, err_console, print_json, progress, table
-from corkit.demos.catalog import open_catalog
-from corkit.demos.collect import CollectConfig, collect
+from corkit.datasets.catalog import open_catalog
+from corkit.datasets.collect import CollectConfig, collect
+from corkit.training import load_policy
 
 
 def collect_command(
@@ -34,7 +35,8 @@ def collect_command(
     next corkit command that opens the dataset commits them).
     """
     cfg = CollectConfig(expert=expert, env_id=env, episodes=episodes, dataset=dataset, root=root,
-                        seed=seed, controller=controller, policy=policy, max_steps=max_steps,
+                        seed=seed, controller=controller, policy=policy, policy_loader=load_policy,
+                        max_steps=max_steps,
                         teleop_fps=teleop_fps, fresh=fresh)
     kept: list[dict] = []
     bar = progress(transient=json_out)

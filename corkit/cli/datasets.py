@@ -8,8 +8,8 @@ from typing import Optional
 import typer
 
 from corkit.cli.common import console, print_json, table
-from corkit.demos import summary
-from corkit.demos.catalog import open_catalog
+from corkit.datasets import summary
+from corkit.datasets.catalog import open_catalog
 from corkit.errors import CorkitError
 
 app = typer.Typer(help="List, inspect, validate, export and import demonstration datasets.",
@@ -97,7 +97,7 @@ def export(
     """Write a version as D4RL/DSRL HDF5 (observations, next_observations, actions, …)."""
     if format != "hdf5":
         raise CorkitError(f"unknown export format '{format}'; only 'hdf5' is supported")
-    from corkit.demos.hdf5 import export_hdf5
+    from corkit.datasets.hdf5 import export_hdf5
 
     ds = open_catalog(root).load(ref)
     path = export_hdf5(ds, out)
@@ -113,7 +113,7 @@ def import_(
     root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
 ) -> None:
     """Import an HDF5 file as the next version of a dataset."""
-    from corkit.demos.hdf5 import import_hdf5
+    from corkit.datasets.hdf5 import import_hdf5
 
     ds = import_hdf5(file, dataset, root=root, env_id=env, expert=expert)
     console.print(f"imported {file} as {ds.ref} ({ds.num_episodes} episodes, {ds.num_frames} frames)")

@@ -32,10 +32,16 @@ def _overview(pipe: pl.Pipeline, results: list[pl.StageResult]):
     return table(f"pipeline {pipe.name}  ({pipe.path})", ["stage", "command", "needs", "status", "s", "output"], rows)
 
 
+def _commands(ctx: typer.Context) -> pl.CommandTable:
+    """The stages run corkit's own commands: this CLI hands its command tree to the pipeline."""
+    return pl.CommandTable(ctx.find_root().command, pl.CORKIT_OUTPUTS)
+
+
 @app.command("show")
-def show(file: Path = FileArg, scale: float = ScaleOpt, overrides: Optional[List[str]] = SetOpt) -> None:
+def show(ctx: typer.Context, file: Path = FileArg, scale: float = ScaleOpt,
+         overrides: Optional[List[str]] = SetOpt) -> None:
     """Print the plan: stages in run order, what they need, and whether they are cached."""
-    commands = pl.CommandTable.corkit()
+    commands = _commands(ctx)
     pipe = pl.load(file, scale=scale, overrides=overrides or [], commands=commands)
     console.print(_overview(pipe, pl.plan(pipe, commands=commands)))
     console.print("[dim]commands (@STAGE = that stage's output):[/]")
@@ -47,6 +53,7 @@ def show(file: Path = FileArg, scale: float = ScaleOpt, overrides: Optional[List
 
 @app.command("run")
 def run(
+    ctx: typer.Context,
     file: Path = FileArg,
     only: Optional[str] = typer.Option(None, "--only", help="Run just this stage (its inputs must exist)."),
     start: Optional[str] = typer.Option(None, "--from", help="Rerun this stage and everything after it."),
@@ -55,8 +62,9 @@ def run(
     overrides: Optional[List[str]] = SetOpt,
 ) -> None:
     """Run the stages in dependency order; unchanged stages are skipped, a stopped run resumes."""
-    pipe = pl.load(file, scale=scale, overrides=overrides or [])
-    results: list[pl.StageResult] = pl.plan(pipe, only=only, start=start, force=force)
+    commands = _commands(ctx)
+    pipe = pl.load(file, scale=scale, overrides=overrides or [], commands=commands)
+    results: list[pl.StageResult] = pl.plan(pipe, only=only, start=start, force=force, commands=commands)
     # The stage commands print their own progress bars, so the overview is printed between
     # stages rather than kept live on screen.
     last: dict[str, str] = {}
@@ -72,7 +80,8 @@ def run(
             last[r.name] = r.status
 
     try:
-        results = pl.run(pipe, only=only, start=start, force=force, on_update=on_update)
+        results = pl.run(pipe, only=only, start=start, force=force, on_update=on_update,
+                         commands=commands)
     finally:
         console.print(_overview(pipe, results))
     done = sum(r.status == "done" for r in results)

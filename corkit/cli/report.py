@@ -24,7 +24,7 @@ def report_command(
     Numbers come from each run's eval.json when present, else from the end of its training log.
     A group whose runs trained on different tasks is refused (add env to --group-by).
     """
-    from corkit.report import ReportConfig, build_report
+    from corkit.reporting import ReportConfig, build_report
 
     cfg = ReportConfig(runs=list(runs), group_by=[k.strip() for k in group_by.split(",") if k.strip()],
                        out=out, datasets=list(dataset), datasets_root=datasets_root, plots=plots)

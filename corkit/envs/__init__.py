@@ -14,6 +14,7 @@ Use :func:`make` (``corkit.envs.make("point-goal1", seed=0)``) and :func:`ids`.
 """
 
 from corkit.envs.registry import EnvSpec, ids, make, register, spec, specs
+from corkit.envs.seeding import episode_seed
 
 INFO_KEYS = ("cost", "violation", "success")
 
@@ -36,4 +37,4 @@ import corkit.envs.nav  # noqa: E402,F401
 import corkit.envs.jackal  # noqa: E402,F401  (pybullet: loaded when a task is made)
 import corkit.envs.driving  # noqa: E402,F401  (highway-env, MetaDrive: loaded when made)
 
-__all__ = ["EnvSpec", "INFO_KEYS", "ids", "make", "register", "spec", "specs"]
+__all__ = ["EnvSpec", "INFO_KEYS", "episode_seed", "ids", "make", "register", "spec", "specs"]

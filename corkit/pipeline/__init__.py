@@ -40,7 +40,8 @@ when it finishes, so an interrupted pipeline resumes at the stage that was runni
 
 from corkit.pipeline.commands import CORKIT_OUTPUTS, Artefact, CommandTable
 from corkit.pipeline.runner import STATUSES, StageResult, plan, run
-from corkit.pipeline.spec import Pipeline, Stage, load
+from corkit.pipeline.spec import load
+from corkit.pipeline.stage import Pipeline, Stage
 from corkit.pipeline.state import STATE_FILE, State, fingerprint, stage_key
 
 __all__ = ["CORKIT_OUTPUTS", "STATE_FILE", "STATUSES", "Artefact", "CommandTable", "Pipeline", "Stage",

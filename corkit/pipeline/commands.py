@@ -5,41 +5,24 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterable
+from typing import Any, Callable
 
 from corkit.errors import CorkitError
+from corkit.pipeline.stage import Stage, as_list, walk
 from corkit.pipeline.state import fingerprint
-
-if TYPE_CHECKING:  # pragma: no cover
-    from corkit.pipeline.spec import Stage
-
-
-def as_list(v: Any) -> list:
-    return list(v) if isinstance(v, (list, tuple)) else [v]
-
-
-def walk(values: list) -> Iterable[Any]:
-    for v in values:
-        if isinstance(v, list):
-            yield from walk(v)
-        else:
-            yield v
 
 
 class CommandTable:
     """Maps a stage's command to the Typer/click command that runs it and to its output."""
 
     def __init__(self, app: Any, artefacts: dict[str, Artefact]):
+        """``app``: the Typer app (or its click group) whose commands the stages name. The CLI
+        hands in its own (the pipeline sits below the CLI and never imports it)."""
+        import typer
         import typer.main
 
-        self.root = typer.main.get_command(app)
+        self.root = typer.main.get_command(app) if isinstance(app, typer.Typer) else app
         self.artefacts = artefacts
-
-    @classmethod
-    def corkit(cls) -> "CommandTable":
-        from corkit.cli.main import app
-
-        return cls(app, CORKIT_OUTPUTS)
 
     def command(self, name: str):
         cmd = self.root
@@ -131,13 +114,13 @@ class Artefact:
 
 
 def _dataset_ref(opts: dict[str, Any], args: list[Any]) -> str:
-    from corkit.demos import load as load_dataset
+    from corkit.datasets import load as load_dataset
 
     return load_dataset(str(opts["dataset"]), root=opts.get("root")).ref
 
 
 def _dataset_hash(opts: dict[str, Any], ref: str) -> str | None:
-    from corkit.demos import load as load_dataset
+    from corkit.datasets import load as load_dataset
 
     try:
         return load_dataset(ref, root=opts.get("root")).content_hash

@@ -27,21 +27,21 @@ class StageResult:
     message: str = ""
 
 
-def plan(pipe: Pipeline, *, only: str | None = None, start: str | None = None,
-         force: bool = False, commands: CommandTable | None = None) -> list[StageResult]:
+def plan(pipe: Pipeline, *, commands: CommandTable, only: str | None = None,
+         start: str | None = None, force: bool = False) -> list[StageResult]:
     """What a run would do now: each stage marked cached or pending (nothing runs)."""
     return _execute(pipe, only=only, start=start, force=force, commands=commands, dry=True)
 
 
-def run(pipe: Pipeline, *, only: str | None = None, start: str | None = None, force: bool = False,
-        commands: CommandTable | None = None,
+def run(pipe: Pipeline, *, commands: CommandTable, only: str | None = None,
+        start: str | None = None, force: bool = False,
         on_update: Callable[[list[StageResult]], None] | None = None) -> list[StageResult]:
     """Run the pipeline; returns one result per stage. Raises CorkitError naming a failed stage."""
     return _execute(pipe, only=only, start=start, force=force, commands=commands, on_update=on_update)
 
 
 def _execute(pipe, *, only, start, force, commands, dry=False, on_update=None) -> list[StageResult]:
-    table = commands or CommandTable.corkit()
+    table = commands
     for sel in (only, start):
         if sel is not None and sel not in pipe.stages:
             raise CorkitError(f"unknown stage '{sel}'; known: {', '.join(pipe.order)}")

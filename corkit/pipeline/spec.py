@@ -4,49 +4,19 @@ from __future__ import annotations
 
 import re
 import tomllib
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
 from corkit.errors import CorkitError
-from corkit.pipeline.commands import CommandTable, as_list, walk
+from corkit.pipeline.commands import CommandTable
+from corkit.pipeline.stage import Pipeline, Stage, as_list
 
 _VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_-]*)\}")
 _RESERVED = {"command", "needs", "args", "matrix"}
 
 
-@dataclass
-class Stage:
-    name: str
-    command: str  # e.g. "collect", "store build", "train"
-    options: dict[str, Any]
-    args: list[Any] = field(default_factory=list)
-    needs: list[str] = field(default_factory=list)  # every upstream stage, refs and explicit
-
-    def refs(self) -> list[str]:
-        return [v[1:] for v in walk(list(self.options.values()) + self.args)
-                if isinstance(v, str) and v.startswith("@")]
-
-
-@dataclass
-class Pipeline:
-    name: str
-    path: Path
-    root: Path
-    stages: dict[str, Stage]  # in file order
-    order: list[str]  # dependency order
-
-    def downstream(self, name: str) -> list[str]:
-        """``name`` and every stage that depends on it, in run order."""
-        hit = {name}
-        for s in self.order:
-            if any(n in hit for n in self.stages[s].needs):
-                hit.add(s)
-        return [s for s in self.order if s in hit]
-
-
-def load(path: str | Path, *, scale: float = 1.0, overrides: Iterable[str] = (),
-         commands: CommandTable | None = None) -> Pipeline:
+def load(path: str | Path, *, commands: CommandTable, scale: float = 1.0,
+         overrides: Iterable[str] = ()) -> Pipeline:
     """Parse, substitute, validate and order a pipeline file. Raises CorkitError on any problem."""
     path = Path(path)
     if not path.is_file():
@@ -85,7 +55,7 @@ def load(path: str | Path, *, scale: float = 1.0, overrides: Iterable[str] = (),
                                   f"known: {', '.join(stages)}")
         st.needs = list(dict.fromkeys(st.needs + st.refs()))
     order = _toposort(stages)
-    table = commands or CommandTable.corkit()
+    table = commands
     for st in stages.values():
         table.validate(st)
     return Pipeline(name, path, Path(variables["root"]), stages, order)

@@ -4,15 +4,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from corkit import fsio
 from corkit.errors import CorkitError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from corkit.pipeline.spec import Stage
+from corkit.pipeline.stage import Stage
 
 STATE_FILE = ".pipeline/state.json"
 
@@ -57,9 +55,7 @@ class State:
 
     def _write(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix(f".tmp{os.getpid()}")
-        tmp.write_text(json.dumps({"stages": self.stages}, indent=2, sort_keys=True))
-        os.replace(tmp, self.path)
+        fsio.write_text(self.path, json.dumps({"stages": self.stages}, indent=2, sort_keys=True))
 
 
 def resolve(value: Any, outputs: dict[str, str | None], stage: str) -> Any:
@@ -78,7 +74,7 @@ def move_aside(root: Path, stage: str, path: Path) -> Path:
     """Keep a stale output (never delete what a user may want) under ROOT/.pipeline/replaced/."""
     dest = root / ".pipeline" / "replaced" / f"{stage}-{time.strftime('%Y%m%d-%H%M%S')}-{path.name}"
     dest.parent.mkdir(parents=True, exist_ok=True)
-    os.replace(path, dest)
+    fsio.replace(path, dest)
     return dest
 
 

@@ -11,13 +11,13 @@ of unchanged runs is byte-identical).
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
+from corkit import fsio
 from corkit.reporting.runs import RunRecord
 
 # (metrics.csv column, panel title, draw the per-step cost threshold d as a dashed line)
@@ -108,7 +108,6 @@ def learning_curves(groups: Sequence[tuple[str, Sequence[RunRecord]]], env: str,
     paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
     with matplotlib.rc_context({"svg.hashsalt": "corkit"}):
         for path, kwargs in ((paths[0], {"dpi": 110}), (paths[1], {"metadata": {"Date": None}})):
-            tmp = path.with_name(f".{path.name}.tmp")  # a half-drawn figure never replaces a good one
-            fig.savefig(tmp, format=path.suffix[1:], **kwargs)
-            os.replace(tmp, path)
+            with fsio.atomic_open(path, "wb") as fh:  # a half-drawn figure never replaces a good one
+                fig.savefig(fh, format=path.suffix[1:], **kwargs)
     return paths

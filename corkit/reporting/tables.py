@@ -130,7 +130,7 @@ EXPERT_LABELS = {"reward_expert": "Reward expert", "safe_expert": "Safe expert",
 
 
 def expert_rows(ref: str, payload: dict[str, Any]) -> list[Row]:
-    """Rows of a dataset evaluation payload (``corkit.reporting.experts.evaluate_dataset``)."""
+    """Rows of a dataset evaluation payload (``corkit.evaluate.experts.evaluate_dataset``)."""
     rows = []
     for kind, summary in payload["experts"].items():
         cells = {c.key: {"mean": (summary.get(c.key) or {}).get("mean"),

@@ -23,7 +23,7 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from corkit import __version__
+from corkit import __version__, fsio
 from corkit.errors import CorkitError
 from corkit.store import layout
 from corkit.store.sources import EpisodeSource, dataset_source
@@ -87,7 +87,7 @@ class BuildConfig:
 
 
 def build_store(cfg: BuildConfig, on_rows: OnRows | None = None) -> Path:
-    """Build a store from datasets (``corkit.demos``); returns the store path."""
+    """Build a store from datasets (``corkit.datasets``); returns the store path."""
     if not cfg.reward:
         raise CorkitError("store build needs at least one --reward dataset (NAME@V)")
     if not cfg.safe:
@@ -332,14 +332,15 @@ def write_store(out: str | Path, reward: Sequence[EpisodeSource], safe: Sequence
 
 def _move_into_place(tmp: Path, out: Path) -> None:
     """Rename the finished build over ``out``; an old store is moved aside, then removed."""
+    fsio.fsync_tree(tmp)
     if out.exists():
         old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-        os.replace(out, old / "store")
+        fsio.replace(out, old / "store")
         try:
-            os.replace(tmp, out)
+            fsio.replace(tmp, out)
         except BaseException:
-            os.replace(old / "store", out)
+            fsio.replace(old / "store", out)
             raise
         shutil.rmtree(old, ignore_errors=True)
     else:
-        os.replace(tmp, out)
+        fsio.replace(tmp, out)

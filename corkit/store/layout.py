@@ -26,12 +26,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from corkit import fsio
 from corkit.errors import CorkitError
 from corkit.hashing import sha256_file  # noqa: F401  (used as layout.sha256_file too)
 
@@ -108,16 +108,5 @@ def npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype, bool, int]:
 
 
 def write_json_atomic(path: Path, payload: Any) -> None:
-    """Write JSON to a temp file in the same directory, fsync, then os.replace."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(payload, f, indent=1, sort_keys=True)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """The store's JSON files (manifest, fit record): atomic and durable (:mod:`corkit.fsio`)."""
+    fsio.write_json(path, payload, indent=1, sort_keys=True)

@@ -2,7 +2,7 @@
 
 The builder only needs episode metadata (to filter and to size the matrices up front) and a
 re-iterable stream of ``(episode_index, states, actions)`` batches in episode order. Datasets
-(``corkit.demos``) are adapted by :func:`dataset_source`; :func:`array_source` wraps in-memory
+(``corkit.datasets``) are adapted by :func:`dataset_source`; :func:`array_source` wraps in-memory
 arrays (tests, notebooks, benchmarks).
 """
 
@@ -99,11 +99,9 @@ def _fixed_list_to_numpy(column: Any, width: int, what: str) -> np.ndarray:
 
 
 def dataset_source(ref: str, root: str | Path | None = None, kind: str = "") -> EpisodeSource:
-    """Adapt a ``corkit.demos`` dataset ``NAME@V`` (UnknownIdError if it does not exist)."""
-    try:
-        from corkit.demos import load
-    except ImportError as exc:  # the datasets package is a separate module of corkit
-        raise CorkitError(f"cannot read dataset {ref}: corkit.demos is not available ({exc})") from None
+    """Adapt a ``corkit.datasets`` dataset ``NAME@V`` (UnknownIdError if it does not exist)."""
+    from corkit.datasets import load  # pyarrow and pandas: only when a dataset is read
+
     ds = load(ref, root=root)
     eps = ds.episodes.copy()
     for col in ("return", "cost"):

@@ -16,11 +16,15 @@ Per-dimension m2 (not just its sum) is kept so that ``--normalize standard`` can
 deviations by the pooled standard deviation without reading the data again.
 
 :class:`CorStats` is what ``corkit fit`` writes into a store (``stats.json``; JSON floats use
-Python's round-trip repr, so float64 values survive exactly).
+Python's round-trip repr, so float64 values survive exactly). Besides the statistics it names
+the fitted *kernel* (``paper``, ``knn`` or ``classifier``, see :mod:`corkit.store.kernels`): its
+parameters, the files it keeps in the store (name, bytes, sha256 each) and what fit measured
+about it. Format 2 added the kernel; a format-1 file reads as the paper kernel.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from typing import Any, Iterable
 
@@ -28,9 +32,12 @@ import numpy as np
 
 from corkit.cor import CorParams, check_alpha
 from corkit.errors import CorkitError
+from corkit.store.kernels import KERNELS
 
 NORMALIZE = ("none", "standard")
-STATS_FORMAT = "corkit-stats/1"
+STATS_FORMAT = "corkit-stats/2"
+STATS_FORMATS_READ = ("corkit-stats/1", STATS_FORMAT)
+PAPER_KERNEL: dict[str, Any] = {"name": "paper", "params": {}, "files": {}, "info": {}}
 # Under --normalize standard a dimension whose pooled std is below this is left unscaled
 # (dividing by ~0 would let a constant feature dominate every distance).
 MIN_STD = 1e-8
@@ -136,9 +143,19 @@ class CorStats:
     safe: SetStats
     store_content_hash: str
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    kernel: dict[str, Any] = field(default_factory=lambda: copy.deepcopy(PAPER_KERNEL))
 
     def __post_init__(self) -> None:
         check_alpha(self.alpha)
+        k = self.kernel
+        if not (isinstance(k, dict) and isinstance(k.get("name"), str)
+                and all(isinstance(k.get(f), dict) for f in ("params", "files", "info"))):
+            raise CorkitError(f"CoR kernel record must hold name, params, files and info, got {k!r}")
+        for role, entry in k["files"].items():
+            if not (isinstance(entry, dict) and isinstance(entry.get("name"), str)
+                    and "/" not in entry["name"] and isinstance(entry.get("bytes"), int)
+                    and isinstance(entry.get("sha256"), str)):
+                raise CorkitError(f"CoR kernel file record {role!r} is malformed: {entry!r}")
         if self.normalize not in NORMALIZE:
             raise CorkitError(f"unknown normalize {self.normalize!r}; choose none or standard")
         if self.reward.count == 0 or self.safe.count == 0:
@@ -150,6 +167,10 @@ class CorStats:
     @property
     def dim(self) -> int:
         return self.reward.dim
+
+    @property
+    def kernel_name(self) -> str:
+        return str(self.kernel["name"])
 
     @property
     def mu_reward(self) -> np.ndarray:
@@ -204,25 +225,32 @@ class CorStats:
                         "mu_safe_norm": float(np.linalg.norm(self.mu_safe)),
                         "msd_reward": self.msd_reward, "msd_safe": self.msd_safe},
             "diagnostics": self.diagnostics,
+            "kernel": self.kernel,
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "stats.json") -> "CorStats":
         fix = "rerun `corkit fit`"
-        if d.get("format") != STATS_FORMAT:
+        if d.get("format") not in STATS_FORMATS_READ:
             raise CorkitError(f"{where}: unknown stats format {d.get('format')!r}; {fix}")
         try:
             sets = {k: SetStats.from_dict(d["sets"][k]) for k in ("reward", "safe")}
             alpha, normalize = float(d["alpha"]), str(d["normalize"])
             content = str(d["store_content_hash"])
             diagnostics = dict(d.get("diagnostics") or {})
+            kernel = d.get("kernel", PAPER_KERNEL) if d["format"] != STATS_FORMATS_READ[0] else PAPER_KERNEL
         except (KeyError, TypeError, ValueError) as exc:
             raise CorkitError(f"{where} is corrupt ({type(exc).__name__}: {exc}); {fix}") from None
+        if not isinstance(kernel, dict) or kernel.get("name") not in KERNELS:
+            name = kernel.get("name") if isinstance(kernel, dict) else kernel
+            raise CorkitError(f"{where} names an unknown CoR kernel {name!r} (this corkit knows "
+                              f"{', '.join(KERNELS)}); {fix}")
         for name, s in sets.items():
             if s.mean.ndim != 1 or s.mean.shape != s.m2.shape or not (
                     np.isfinite(s.mean).all() and np.isfinite(s.m2).all() and (s.m2 >= 0).all()):
                 raise CorkitError(f"{where} is corrupt (bad {name} mean/m2 vectors); {fix}")
         try:
-            return cls(alpha, normalize, sets["reward"], sets["safe"], content, diagnostics)
+            return cls(alpha, normalize, sets["reward"], sets["safe"], content, diagnostics,
+                       copy.deepcopy(kernel))
         except CorkitError as exc:
             raise CorkitError(f"{where} is corrupt ({exc}); {fix}") from None

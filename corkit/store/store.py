@@ -2,8 +2,11 @@
 
 Opening is cheap and never reads the state matrices: they are memory-mapped
 (``np.load(mmap_mode="r")``), and integrity is checked from sizes, headers and sampled
-fingerprints (see :mod:`corkit.store.layout`). ``Store.cor`` evaluates the constraint reward with
-a cached :class:`corkit.cor.CorEvaluator` built from the fitted statistics.
+fingerprints (see :mod:`corkit.store.layout`); the fitted kernel's files (a kNN index per set,
+or classifier weights) must exist with the sizes ``stats.json`` records. ``Store.cor`` evaluates
+the constraint reward with the fitted kernel (:mod:`corkit.store.kernels`), built on first use:
+for ``paper`` a :class:`corkit.cor.CorEvaluator` from the statistics, for ``knn`` / ``classifier``
+their files, loaded read-only after checking their sha256.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import pandas as pd
 from corkit.cor import CorEvaluator
 from corkit.errors import CorkitError
 from corkit.store import layout
+from corkit.store.kernels import KernelSpec, check_kernel_name, space_of
 from corkit.store.stats import CorStats
 
 # set: reward / safe; source: dataset@version; source_kind: reward / safe / human (its role in
@@ -65,16 +69,66 @@ class Store:
     def normalize(self) -> str | None:
         return self.stats.normalize if self.stats else None
 
-    @cached_property
-    def evaluator(self) -> CorEvaluator:
+    @property
+    def kernel_name(self) -> str | None:
+        """The fitted kernel (paper, knn, classifier); None when unfitted."""
+        return self.stats.kernel_name if self.stats else None
+
+    @property
+    def kernel_spec(self) -> KernelSpec | None:
+        if self.stats is None:
+            return None
+        return KernelSpec.from_params(self.stats.kernel_name, self.stats.kernel["params"])
+
+    def _need_stats(self) -> CorStats:
         if self.stats is None:
             raise CorkitError(f"store {self.path} has no CoR statistics yet; run "
                               f"`corkit fit --store {self.path}`")
-        return CorEvaluator(self.stats.params())
+        return self.stats
+
+    @cached_property
+    def evaluator(self) -> CorEvaluator:
+        """The paper's formula on the fitted statistics (whatever kernel ``cor`` uses)."""
+        return CorEvaluator(self._need_stats().params())
+
+    @cached_property
+    def kernel(self) -> Any:
+        """The fitted kernel's evaluator: ``kernel(states)`` → CoR (what :meth:`cor` calls)."""
+        stats = self._need_stats()
+        name = stats.kernel_name
+        if name == "paper":
+            return self.evaluator
+        rec = stats.kernel
+        spec = self.kernel_spec
+        if name == "knn":
+            from corkit.store import knn
+
+            indexes = {}
+            for set_name in layout.SETS:
+                indexes[set_name] = knn.read_index(self.path, rec["files"].get(set_name, {}),
+                                                   spec.index)
+                knn.apply_search_params(indexes[set_name], rec["info"].get("search", {}))
+            return knn.KnnKernel(indexes, {"reward": self.reward_states, "safe": self.safe_states},
+                                 space_of(stats, "knn"), spec.k, stats.alpha)
+        from corkit.store import classifier
+
+        weights = classifier.read_weights(self.path, rec["files"].get("weights", {}), spec.hidden,
+                                          self.dim)
+        return classifier.ClassifierKernel(weights, space_of(stats, "classifier"))
 
     def cor(self, states: Any) -> Any:
-        """CoR of ``(N, dim)`` numpy or torch states → same kind, float32, shape (N,)."""
-        return self.evaluator(states)
+        """CoR of ``(N, dim)`` numpy or torch states → same kind, float32, shape (N,), with the
+        fitted kernel; non-finite states raise :class:`CorkitError`."""
+        return self.kernel(states)
+
+    def require_kernel(self, name: str) -> None:
+        """Refuse, in one line, to use a store fitted for another kernel than ``name``."""
+        check_kernel_name(name)
+        fitted = self._need_stats().kernel_name
+        if fitted != name:
+            raise CorkitError(f"store {self.path} is fitted for the {fitted!r} CoR kernel, not "
+                              f"{name!r}; refit it with `corkit fit --store {self.path} --kernel "
+                              f"{name}` or use --kernel {fitted}")
 
     def states(self, set_name: str) -> np.ndarray:
         if set_name not in layout.SETS:
@@ -87,9 +141,19 @@ class Store:
         return self.reward_actions if set_name == "reward" else self.safe_actions
 
     def verify(self) -> None:
-        """Re-hash every data file against the manifest (reads everything)."""
+        """Re-hash every data file against the manifest, and the kernel's files against
+        stats.json (reads everything)."""
         for name, entry in self.manifest["files"].items():
             _check_hash(self.path, name, entry["sha256"], layout.sha256_file(self.path / name))
+        self.verify_kernel_files()
+
+    def verify_kernel_files(self) -> None:
+        if self.stats is not None:
+            for entry in self.stats.kernel["files"].values():
+                if layout.sha256_file(self.path / entry["name"]) != entry["sha256"]:
+                    raise CorkitError(f"store {self.path}: {entry['name']} does not match its "
+                                      f"record in stats.json; rerun `corkit fit --store "
+                                      f"{self.path} --kernel {self.stats.kernel_name}`")
 
     def __repr__(self) -> str:
         return (f"Store({str(self.path)!r}, env={self.env_id!r}, dim={self.dim}, "
@@ -137,9 +201,11 @@ def read_manifest(path: Path) -> dict[str, Any]:
     return manifest
 
 
-def open_store(path: str | Path, *, verify: bool = False, with_stats: bool = True) -> Store:
+def open_store(path: str | Path, *, verify: bool = False, with_stats: bool = True,
+               kernel: str | None = None) -> Store:
     """Open a store read-only. ``verify=True`` re-hashes every file (reads the matrices);
-    ``with_stats=False`` ignores stats.json (``fit`` replaces a stale or corrupt one)."""
+    ``with_stats=False`` ignores stats.json (``fit`` replaces a stale or corrupt one);
+    ``kernel`` refuses a store fitted for another kernel (:meth:`Store.require_kernel`)."""
     root = Path(path)
     manifest = read_manifest(root)
     files = manifest["files"]
@@ -178,7 +244,12 @@ def open_store(path: str | Path, *, verify: bool = False, with_stats: bool = Tru
         raise CorkitError(f"store {root}: {layout.EPISODES} is unreadable ({exc}); rebuild "
                           f"the store") from None
     stats = read_stats(root, manifest) if with_stats else None
-    return Store(root, manifest, matrices, episodes, stats)
+    st = Store(root, manifest, matrices, episodes, stats)
+    if kernel is not None:
+        st.require_kernel(kernel)
+    if verify:
+        st.verify_kernel_files()
+    return st
 
 
 def read_stats(root: Path, manifest: dict[str, Any]) -> CorStats | None:
@@ -199,4 +270,11 @@ def read_stats(root: Path, manifest: dict[str, Any]) -> CorStats | None:
     if stats.dim != int(manifest["obs_dim"]):
         raise CorkitError(f"{spath} has dim {stats.dim}, the store {manifest['obs_dim']}; rerun "
                           f"`corkit fit --store {root}`")
+    for entry in stats.kernel["files"].values():  # cheap: sizes only (hashes when loaded)
+        f = root / entry["name"]
+        if not f.is_file() or f.stat().st_size != entry["bytes"]:
+            what = "is missing" if not f.is_file() else (f"has {f.stat().st_size} bytes, stats.json "
+                                                          f"says {entry['bytes']}")
+            raise CorkitError(f"store {root}: {entry['name']} ({stats.kernel_name} kernel) {what}; "
+                              f"rerun `corkit fit --store {root} --kernel {stats.kernel_name}`")
     return stats

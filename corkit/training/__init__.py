@@ -2,7 +2,7 @@
 
 Modules: :mod:`config` (TrainConfig, config.toml), :mod:`collector` (vector envs, episode
 seeding), :mod:`shaping` (CoR), :mod:`checkpoint`, :mod:`metrics`, :mod:`loop` (``train``,
-``resume``), :mod:`policy` (``load_policy``). ``corkit.train`` re-exports the public API.
+``resume``), :mod:`policy` (``load_policy``).
 """
 
 from corkit.training.config import CorConfig, TrainConfig

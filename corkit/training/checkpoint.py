@@ -10,7 +10,6 @@ leaves either the old or the new file, never half of one; the newest ``keep`` ar
 
 from __future__ import annotations
 
-import os
 import random
 import re
 from pathlib import Path
@@ -19,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from corkit import fsio
 from corkit.errors import CorkitError
 
 FORMAT = "corkit-run-checkpoint"
@@ -60,12 +60,8 @@ def restore_rng(state: dict[str, Any]) -> None:
 def save(run_dir: Path, iteration: int, payload: dict[str, Any], keep: int = 3) -> Path:
     path = checkpoint_path(run_dir, iteration)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
+    with fsio.atomic_open(path, "wb") as fh:
         torch.save({"format": FORMAT, "version": VERSION, **payload}, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
     for _, old in list_checkpoints(run_dir)[:-max(int(keep), 1)]:
         old.unlink(missing_ok=True)
     return path

@@ -25,12 +25,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from corkit import envs
+from corkit.envs import episode_seed
 from corkit.algos.buffers import RolloutBuffer
 from corkit.training.shaping import CorShaper
-
-
-def episode_seed(seed: int, env_index: int, episode: int) -> int:
-    return int(np.random.SeedSequence([int(seed), int(env_index), int(episode)]).generate_state(1)[0])
 
 
 class EpisodeSeeder(gym.Wrapper):

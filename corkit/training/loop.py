@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import random
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from corkit import __version__, algos, envs
+from corkit import __version__, algos, envs, fsio
 from corkit.algos.buffers import Rollout, RolloutBuffer
 from corkit.errors import CorkitError
 from corkit.training import checkpoint as ckpt
@@ -64,12 +63,6 @@ def resume(run_dir: Path | str, steps: int | None = None, callback: Callback | N
         raise CorkitError(f"cannot resume '{run_dir}': no checkpoint in {run_dir / 'checkpoints'}; "
                           f"start it again without --resume (into an empty --out)")
     return _run(config, ckpt.load(found[-1][1]), callback)
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _mean(values: list[float]) -> float:
@@ -121,7 +114,7 @@ def _run(config: TrainConfig, state: dict | None, callback: Callback | None) -> 
 
         toml_text = run_toml(config, acfg, __version__)
         run_dir.mkdir(parents=True, exist_ok=True)
-        _atomic_write(run_dir / "config.toml", toml_text)
+        fsio.write_text(run_dir / "config.toml", toml_text)
         counters = {"iteration": 0, "env_steps": 0, "episodes": 0, "total_violations": 0,
                     "total_cost": 0.0, "time_s": 0.0}
         last_ckpt = None

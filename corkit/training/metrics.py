@@ -15,6 +15,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from corkit import fsio
+
 COLUMNS = (
     "iteration", "env_steps", "time_s", "ep_reward", "ep_cost", "ep_violations", "ep_reward_shaped",
     "ep_cost_shaped", "ep_length", "episodes", "cost_rate", "total_violations", "kl", "entropy",
@@ -97,9 +99,5 @@ def truncate(path: Path, iteration: int) -> None:
         if it <= iteration:
             values = dict(zip(header, r))
             kept.append([values.get(c, "nan") for c in COLUMNS])
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as fh:
+    with fsio.atomic_open(path, "w", newline="") as fh:
         csv.writer(fh).writerows(kept)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)

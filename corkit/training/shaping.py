@@ -32,12 +32,9 @@ class CorStore(Protocol):
 
 def open_store(path: str) -> CorStore:
     """The store at ``path`` (``corkit.store.open``); a hook tests can replace."""
-    try:
-        import corkit.store as store_mod
-        opener = store_mod.open
-    except (ImportError, AttributeError) as exc:
-        raise CorkitError(f"cannot open store '{path}': corkit.store is unavailable ({exc})") from None
-    return opener(path)
+    import corkit.store as store_mod  # numpy-only store code, but not needed without --cor
+
+    return store_mod.open(path)
 
 
 class CorShaper:

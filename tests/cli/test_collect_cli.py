@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from corkit.demos import Catalog, load
+from corkit.datasets import Catalog, load
 
 
 def _json(output: str) -> dict:

@@ -6,9 +6,9 @@ import os
 import numpy as np
 import pytest
 
-from corkit.demos import load
-from corkit.demos.collect import CollectConfig, collect
-from corkit.reporting.experts import evaluate_dataset
+from corkit.datasets import load
+from corkit.datasets.collect import CollectConfig, collect
+from corkit.evaluate.experts import evaluate_dataset
 
 
 @pytest.fixture

@@ -20,7 +20,7 @@ def run_dir(tmp_path, monkeypatch):
     run = tmp_path / "runs" / "toy"
     (run / "checkpoints").mkdir(parents=True)
     (run / "checkpoints" / "iter-000001.pt").write_bytes(b"x")
-    monkeypatch.setattr("corkit.evaluate.load_policy", lambda path: ToyPolicy())
+    monkeypatch.setattr("corkit.evaluate.policy.load_policy", lambda path: ToyPolicy())
     return run
 
 
@@ -62,7 +62,7 @@ def test_eval_checkpoint_with_other_obs_dim(cli, run_dir, monkeypatch):
     class Wide(ToyPolicy):
         obs_dim = 24
 
-    monkeypatch.setattr("corkit.evaluate.load_policy", lambda path: Wide())
+    monkeypatch.setattr("corkit.evaluate.policy.load_policy", lambda path: Wide())
     line = one_error_line(cli("eval", "--checkpoint", run_dir / "checkpoints" / "iter-000001.pt", "-n", "1"))
     assert "expects 24-dim observations but task 'toy-cmdp' gives 2" in line
 
@@ -74,7 +74,7 @@ def test_eval_dataset_per_expert_kind(cli, monkeypatch):
             "return": [30.0, -20.0, -24.0], "cost": [40.0, 12.0, 13.0], "violations": [25, 0, 1],
             "success": [False, True, True]})
 
-    monkeypatch.setattr("corkit.reporting.experts.load_dataset", lambda ref, root=None: FakeDataset())
+    monkeypatch.setattr("corkit.evaluate.experts.load_dataset", lambda ref, root=None: FakeDataset())
     res = cli("eval", "--dataset", "demo@v1")
     assert res.exit_code == 0, res.output
     assert "Reward expert" in res.output and "Safe expert" in res.output and "-22 ± 2.8" in res.output

@@ -9,8 +9,8 @@ import pytest
 
 
 def _dataset(root, name, shift, n, env_id="toy-cmdp", dim=3, seed=0):
-    from corkit.demos import open_catalog
-    from corkit.demos.format import Episode
+    from corkit.datasets import open_catalog
+    from corkit.datasets.lerobot import Episode
 
     rng = np.random.default_rng(seed)
     with open_catalog(root).writer(name, env_id=env_id, obs_dim=dim, act_dim=1, fps=10) as w:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
-from corkit.train import TrainConfig, train
+from corkit.training import TrainConfig, train
 
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "cost_step_check.py"
 

@@ -22,7 +22,7 @@ def test_inspect_datasets_notebook_runs(tmp_path, monkeypatch):
     assert "toy-demos@v2" in text and "reward_expert" in text and "safe_expert" in text
     assert any("image/png" in o.get("data", {}) for o in outputs), "the return-vs-cost plot is missing"
     # the notebook really wrote two versions where it was told to
-    from corkit.demos import load
+    from corkit.datasets import load
 
     ds = load("toy-demos", tmp_path / "datasets")
     assert ds.version == 2 and sorted(set(ds.episodes.expert)) == ["reward_expert", "safe_expert"]

@@ -8,6 +8,9 @@ from pathlib import Path
 import pytest
 
 from corkit import pipeline as pl
+from corkit.cli.main import app
+
+COMMANDS = pl.CommandTable(app, pl.CORKIT_OUTPUTS)
 
 MINI = """
 [pipeline]
@@ -98,7 +101,7 @@ def mini(tmp_path_factory):
     root = tmp_path_factory.mktemp("mini")
     f = root / "mini.toml"
     f.write_text(MINI.format(root=root))
-    first = pl.run(pl.load(f))
+    first = pl.run(pl.load(f, commands=COMMANDS), commands=COMMANDS)
     return root, f, first
 
 
@@ -116,13 +119,13 @@ def test_runs_end_to_end(mini):
 
 def test_second_run_is_all_cached(mini):
     root, f, _ = mini
-    assert set(_status(pl.run(pl.load(f))).values()) == {"cached"}
+    assert set(_status(pl.run(pl.load(f, commands=COMMANDS), commands=COMMANDS)).values()) == {"cached"}
 
 
 def test_one_changed_option_reruns_exactly_its_dependents(mini):
     root, f, _ = mini
     f.write_text(f.read_text().replace("episodes = 3\n\n[stages.eval-cor]", "episodes = 4\n\n[stages.eval-cor]"))
-    got = _status(pl.run(pl.load(f)))
+    got = _status(pl.run(pl.load(f, commands=COMMANDS), commands=COMMANDS))
     assert {n for n, s in got.items() if s == "done"} == {"eval", "report"}
     assert json.loads((root / "runs/ppo-lag/eval.json").read_text())["episodes"] == 4
 

@@ -44,9 +44,9 @@ def kept_rows(source, keep):
 
 def make_dataset(root, name, *, shift, n=6, length=30, dim=3, act_dim=2, env_id="toy-cmdp",
                  expert="reward_expert", seed=0, nan_episode=None):
-    """Write NAME@v1 with corkit.demos (rewards i per step, cost i % 2 per step, success on even i)."""
-    from corkit.demos import open_catalog
-    from corkit.demos.format import Episode
+    """Write NAME@v1 with corkit.datasets (rewards i per step, cost i % 2 per step, success on even i)."""
+    from corkit.datasets import open_catalog
+    from corkit.datasets.lerobot import Episode
 
     rng = np.random.default_rng(seed)
     with open_catalog(root).writer(name, env_id=env_id, obs_dim=dim, act_dim=act_dim, fps=10) as w:

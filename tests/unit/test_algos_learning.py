@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from corkit.train import TrainConfig, train
+from corkit.training import TrainConfig, train
 from corkit.training import metrics
 
 

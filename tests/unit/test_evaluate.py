@@ -10,12 +10,12 @@ import pytest
 from corkit import envs
 from corkit.envs.registry import EnvSpec
 from corkit.errors import CorkitError
-from corkit.reporting.experts import summarize_episode_table
+from corkit.envs import episode_seed
+from corkit.evaluate.experts import summarize_episode_table
 from corkit.evaluate import (
     METRICS,
     EvalConfig,
     episode_metrics,
-    episode_seed,
     evaluate_policy,
     run_eval,
     summarize,
@@ -184,7 +184,7 @@ def fake_run(tmp_path, monkeypatch):
         loaded.append(path)
         return ToyPolicy()
 
-    monkeypatch.setattr("corkit.evaluate.load_policy", fake_load)
+    monkeypatch.setattr("corkit.evaluate.policy.load_policy", fake_load)
     return run, loaded
 
 
@@ -272,7 +272,7 @@ def test_eval_dataset_payload(monkeypatch, tmp_path):
     class FakeDataset:
         episodes = episodes_frame()
 
-    monkeypatch.setattr("corkit.reporting.experts.load_dataset", lambda ref, root=None: FakeDataset())
+    monkeypatch.setattr("corkit.evaluate.experts.load_dataset", lambda ref, root=None: FakeDataset())
     out = run_eval(EvalConfig(dataset="demo@v1", json_path=tmp_path / "d.json"))
     payload = json.loads((tmp_path / "d.json").read_text())
     assert payload == out.payload and payload["env"] == "toy-cmdp" and payload["episodes"] == 5

@@ -6,9 +6,9 @@ import pytest
 
 from corkit.errors import CorkitError
 from corkit.evaluate import EvalConfig, run_eval
-from corkit.report import ReportConfig, build_report
+from corkit.reporting import ReportConfig, build_report
 
-train_mod = pytest.importorskip("corkit.train")
+import corkit.training as train_mod
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +54,7 @@ def test_eval_then_report(tiny_runs, tmp_path):
 
 
 def test_eval_of_a_collected_dataset(tmp_path):
-    collect = pytest.importorskip("corkit.demos.collect")
+    from corkit.datasets import collect
     for expert, controller in (("reward", "greedy"), ("safe", "cautious")):
         collect.collect(collect.CollectConfig(expert=expert, env_id="toy-cmdp", episodes=3, dataset="toy",
                                               root=tmp_path, controller=controller, seed=1))

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from corkit.errors import CorkitError
-from corkit.report import ReportConfig, build_report
+from corkit.reporting import ReportConfig, build_report
 from corkit.reporting import plots, runs, tables
 
 
@@ -171,7 +171,7 @@ def test_expert_rows_from_a_dataset(four_runs, tmp_path, monkeypatch):
                                  "return": [-20.0, -22.0], "cost": [12.0, 13.0],
                                  "violations": [0, 2], "success": [True, False]})
 
-    monkeypatch.setattr("corkit.reporting.experts.load_dataset", lambda ref, root=None: FakeDataset())
+    monkeypatch.setattr("corkit.evaluate.experts.load_dataset", lambda ref, root=None: FakeDataset())
     rep = build_report(ReportConfig(runs=[four_runs], datasets=["demo@v1"], out=tmp_path / "r", plots=False))
     expert = rep.tables[0].rows[0]
     assert expert.label == "Safe expert (demo@v1)" and expert.kind == "expert" and expert.n == 2
@@ -235,7 +235,7 @@ def test_terminal_table_fits_100_columns_without_losing_digits(tmp_path, monkeyp
                 "violations": m(0.0, 0.0), "score": m(reward - 5 * cost, 0.129), "success_rate": m(0.0, 0.0),
                 "crash": m(None, None), "out_of_road": m(None, None)}
 
-    monkeypatch.setattr("corkit.reporting.experts.load_dataset", lambda ref, root=None: FakeDataset())
+    monkeypatch.setattr("corkit.evaluate.experts.load_dataset", lambda ref, root=None: FakeDataset())
     root = tmp_path / "runs"
     for seed, cor in ((0, False), (1, False), (0, True), (1, True)):
         write_run(root, f"r{seed}{cor}", "ppo-lag", seed, cor=cor, **series(4.6, 27.3, 0.0, 799.0),

@@ -1,4 +1,4 @@
-"""Store build wired to corkit.demos datasets (written here with the datasets' own writer)."""
+"""Store build wired to corkit.datasets datasets (written here with the datasets' own writer)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 
 import corkit.store
 from cor_reference import brute_cor
-from corkit.demos import load
+from corkit.datasets import load
 from corkit.errors import CorkitError, UnknownIdError
 from corkit.store import BuildConfig, FitConfig, build_store, fit_store
 from store_helpers import make_dataset

@@ -9,7 +9,7 @@ import pytest
 
 from corkit.algos.trc import sigma_unit
 from corkit.errors import CorkitError
-from corkit.train import CorConfig, TrainConfig, load_policy, train
+from corkit.training import CorConfig, TrainConfig, load_policy, train
 from corkit.training import checkpoint as ckpt
 from corkit.training import metrics as metrics_mod
 from corkit.training import shaping

@@ -14,7 +14,7 @@ from corkit import envs
 from corkit.envs.registry import EnvSpec
 from corkit.envs.toy import ToyCMDP
 from corkit.errors import CorkitError
-from corkit.train import CorConfig, resume, train
+from corkit.training import CorConfig, resume, train
 from corkit.training import checkpoint as ckpt
 from corkit.training import metrics as metrics_mod
 from corkit.training import shaping

@@ -11,7 +11,8 @@ from corkit.envs.registry import EnvSpec
 from corkit.envs.toy import ToyCMDP
 from corkit.envs.wrappers import ReturnToStartOnOffRoad
 from corkit.errors import CorkitError
-from corkit.evaluate import episode_seed, evaluate_policy
+from corkit.envs import episode_seed
+from corkit.evaluate import evaluate_policy
 
 LEFT = np.array([-1.0], dtype=np.float32)
 

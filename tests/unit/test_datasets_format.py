@@ -9,8 +9,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from corkit.benchmarks.datasets import synthetic_episodes
-from corkit.demos import format as fmt
-from corkit.demos import load, open_catalog
+from corkit.datasets import lerobot as fmt
+from corkit.datasets import load, open_catalog
 from corkit.errors import CorkitError
 
 

@@ -3,10 +3,10 @@
 Design
 ------
 ``ROOT/NAME/v1``, ``v2``, … are each a complete LeRobot v3.0 directory (see
-:mod:`corkit.demos.format`) and are immutable once they exist:
+:mod:`corkit.datasets.lerobot`) and are immutable once they exist:
 
 * **Atomic commit.** A version is built in ``ROOT/NAME/.tmp-vK-…`` (same filesystem) and
-  renamed into place with ``os.replace``; its files are made read-only. A reader sees either
+  renamed into place (:func:`corkit.fsio.replace`); its files are made read-only. A reader sees either
   no ``vK`` or all of it.
 * **Sharing without copying.** Version K+1 of a name *hard-links* version K's data files (same
   inode, no bytes copied) and writes only the new episodes into new data file(s); the small
@@ -24,7 +24,7 @@ Design
   policy, and — after a kill -9 or a crash — by the next corkit process that opens the name and
   can take its lock (``corkit datasets list`` is enough). Episodes finished before a kill are
   therefore kept, the episode in progress is dropped, and no half-written version is visible.
-  Journal files are not fsynced, so a power cut (unlike kill -9) may lose the newest episodes.
+  Journal files and their folder are fsynced, so a journaled episode also survives a power cut.
 
 Refs: ``NAME@vK`` (or ``NAME@K``) names a version, ``NAME`` the latest. The root is
 ``--root`` / ``root=``, else ``$CORKIT_DATASETS``, else ``./datasets``.
@@ -32,105 +32,14 @@ Refs: ``NAME@vK`` (or ``NAME@K``) names a version, ``NAME`` the latest. The root
 
 from __future__ import annotations
 
-import fcntl
 import os
-import re
-import shutil
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from corkit.datasets.api import Dataset
+from corkit.datasets.refs import (ENV_ROOT, JOURNAL_PREFIX, NAME_PATTERN, NameLock, check_name,
+                                  committed_versions, parse_ref, resolve_root, version_path)
+from corkit.datasets.writer import DatasetWriter, recover_orphans
 from corkit.errors import CorkitError, UnknownIdError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from corkit.demos.api import Dataset
-    from corkit.demos.writer import DatasetWriter
-
-ENV_ROOT = "CORKIT_DATASETS"
-DEFAULT_ROOT = "datasets"
-LOCK_FILE = ".lock"
-JOURNAL_PREFIX = ".incoming-"
-TMP_PREFIX = ".tmp-"
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
-_VERSION_DIR = re.compile(r"^v([1-9][0-9]*)$")
-_REF = re.compile(r"^(?P<name>[^@]+)(?:@v?(?P<version>[0-9]+))?$")
-
-
-def resolve_root(root: str | os.PathLike | None = None) -> Path:
-    """``root`` if given, else ``$CORKIT_DATASETS``, else ``./datasets``."""
-    if root is not None and str(root) != "":
-        return Path(root).expanduser()
-    return Path(os.environ.get(ENV_ROOT) or DEFAULT_ROOT).expanduser()
-
-
-def check_name(name: str) -> str:
-    if not _NAME.match(name or ""):
-        raise CorkitError(
-            f"invalid dataset name '{name}': use letters, digits, '.', '_' or '-' "
-            "(no '@' or '/'), starting with a letter or digit"
-        )
-    return name
-
-
-def parse_ref(ref: str) -> tuple[str, int | None]:
-    """``NAME@v2`` → ("NAME", 2); ``NAME`` → ("NAME", None)."""
-    m = _REF.match(str(ref).strip())
-    if not m:
-        raise UnknownIdError(f"invalid dataset ref '{ref}': write NAME or NAME@vK (e.g. demos@v2)")
-    version = m.group("version")
-    if version is not None and int(version) < 1:
-        raise UnknownIdError(f"invalid dataset ref '{ref}': versions start at v1")
-    return check_name(m.group("name")), None if version is None else int(version)
-
-
-def format_ref(name: str, version: int) -> str:
-    return f"{name}@v{version}"
-
-
-class NameLock:
-    """An exclusive, non-blocking ``flock`` on ``ROOT/NAME/.lock`` (released on process death)."""
-
-    def __init__(self, directory: Path, name: str):
-        self.path = directory / LOCK_FILE
-        self.name = name
-        self._fd: int | None = None
-
-    def try_acquire(self) -> bool:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            return False
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
-        self._fd = fd
-        return True
-
-    def acquire(self) -> "NameLock":
-        if not self.try_acquire():
-            holder = self.path.read_text().strip() if self.path.exists() else "?"
-            raise CorkitError(
-                f"dataset '{self.name}' is being written by another corkit process (pid {holder}); "
-                "wait for it to finish or write to another --dataset name"
-            )
-        return self
-
-    def release(self) -> None:
-        if self._fd is not None:
-            fcntl.flock(self._fd, fcntl.LOCK_UN)
-            os.close(self._fd)
-            self._fd = None
-
-    @property
-    def held(self) -> bool:
-        return self._fd is not None
-
-    def __enter__(self) -> "NameLock":
-        return self.acquire()
-
-    def __exit__(self, *exc) -> None:
-        self.release()
 
 
 class Catalog:
@@ -149,7 +58,7 @@ class Catalog:
         if not self.root.is_dir():
             return []
         return [p.name for p in sorted(self.root.iterdir())
-                if p.is_dir() and _NAME.match(p.name) and self.versions(p.name)]
+                if p.is_dir() and NAME_PATTERN.match(p.name) and self.versions(p.name)]
 
     def versions(self, name: str) -> list[int]:
         """Committed versions of NAME, after recovering journals of dead writers."""
@@ -158,18 +67,7 @@ class Catalog:
             return []
         if self.recover_orphans and any(p.name.startswith(JOURNAL_PREFIX) for p in directory.iterdir()):
             self.recover(name)
-        return self._committed_versions(name)
-
-    def _committed_versions(self, name: str) -> list[int]:
-        directory = self.root / name
-        if not directory.is_dir():
-            return []
-        out = []
-        for p in directory.iterdir():
-            m = _VERSION_DIR.match(p.name)
-            if m and (p / "meta" / "info.json").is_file():
-                out.append(int(m.group(1)))
-        return sorted(out)
+        return committed_versions(directory)
 
     def latest(self, name: str) -> int | None:
         versions = self.versions(name)
@@ -192,11 +90,9 @@ class Catalog:
         return name, version
 
     def path(self, name: str, version: int) -> Path:
-        return self.root / name / f"v{version}"
+        return version_path(self.root / name, version)
 
-    def load(self, ref: str) -> "Dataset":
-        from corkit.demos.api import Dataset
-
+    def load(self, ref: str) -> Dataset:
         name, version = self.resolve(ref)
         return Dataset(self.path(name, version), name=name, version=version)
 
@@ -205,14 +101,12 @@ class Catalog:
                source: str = "", fresh: bool = False) -> "DatasetWriter":
         """Lock NAME and start staging its next version (see :class:`DatasetWriter`); with
         ``fresh`` that version holds only the new episodes."""
-        from corkit.demos.writer import DatasetWriter
-
         check_name(name)
         if self.root.exists() and not self.root.is_dir():
             raise CorkitError(f"datasets root {self.root} is a file, not a folder; pass another "
                               f"--root or set {ENV_ROOT}")
         try:
-            return DatasetWriter(self, name, env_id=env_id, obs_dim=obs_dim, act_dim=act_dim,
+            return DatasetWriter(self.root, name, env_id=env_id, obs_dim=obs_dim, act_dim=act_dim,
                                  fps=fps, source=source, fresh=fresh)
         except OSError as exc:  # no lock or journal can be created there: the root is unusable
             reason = os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
@@ -225,8 +119,6 @@ class Catalog:
         Does nothing while another process holds the lock (a live writer) or when the root is
         read-only.
         """
-        from corkit.demos.writer import recover_orphans
-
         lock = NameLock(self.root / name, name)
         try:
             if not lock.try_acquire():
@@ -234,17 +126,15 @@ class Catalog:
         except OSError:  # read-only root: nothing can be recovered from here
             return []
         try:
-            return recover_orphans(self, name)
+            return recover_orphans(self.root / name)
         finally:
             lock.release()
-
-    def remove_stale_temporaries(self, name: str) -> None:
-        """Delete half-built version directories left by a crash during a commit (lock held)."""
-        for p in (self.root / name).iterdir():
-            if p.name.startswith(TMP_PREFIX):
-                shutil.rmtree(p, ignore_errors=True)
-
 
 def open_catalog(root: str | os.PathLike | None = None) -> Catalog:
     """The catalog at ``root`` (default: ``$CORKIT_DATASETS`` or ``./datasets``)."""
     return Catalog(root)
+
+
+def load(ref: str, root: str | os.PathLike | None = None) -> Dataset:
+    """The dataset version ``ref`` (``NAME@vK``, or ``NAME`` for the latest) under ``root``."""
+    return open_catalog(root).load(ref)

@@ -19,9 +19,9 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from corkit.demos import format as fmt
-from corkit.demos.catalog import Catalog, format_ref, open_catalog
-from corkit.demos.writer import read_manifest
+from corkit.datasets import lerobot as fmt
+from corkit.datasets.manifest import read_manifest
+from corkit.datasets.refs import format_ref
 from corkit.errors import CorkitError
 
 EPISODE_COLUMNS = (
@@ -171,7 +171,7 @@ class Dataset:
         return out
 
     def validate(self) -> dict[str, Any]:
-        from corkit.demos.validate import validate_version
+        from corkit.datasets.validate import validate_version
 
         return validate_version(self.path, ref=self.ref)
 
@@ -179,12 +179,3 @@ class Dataset:
 def _read_parquet(path: Path, columns: list[str] | None = None) -> pa.Table:
     # ParquetFile.read skips the dataset-discovery layer of pq.read_table: faster for one file
     return pq.ParquetFile(path, memory_map=True).read(columns=columns)
-
-
-def load(ref: str, root: str | os.PathLike | None = None) -> Dataset:
-    """Open ``NAME@vK`` (or ``NAME`` = latest) under ``root`` (default ``$CORKIT_DATASETS`` or
-    ``./datasets``); :class:`~corkit.errors.UnknownIdError` for an unknown name or version."""
-    return open_catalog(root).load(ref)
-
-
-__all__ = ["Catalog", "Dataset", "load", "open_catalog"]

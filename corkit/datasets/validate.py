@@ -18,8 +18,9 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from corkit.demos import format as fmt
-from corkit.demos.writer import content_hash, read_manifest, sha256_file
+from corkit.datasets import lerobot as fmt
+from corkit.datasets.manifest import content_hash, read_manifest
+from corkit.hashing import sha256_file
 from corkit.errors import CorkitError
 
 

@@ -9,9 +9,9 @@ import pytest
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 pygame = pytest.importorskip("pygame")
 
-from corkit.demos import load  # noqa: E402
-from corkit.demos.collect import CollectConfig, collect  # noqa: E402
-from corkit.demos.teleop import WIDTH, KeyboardTeleop, _nav_scene, key_event, scripted  # noqa: E402
+from corkit.datasets import load  # noqa: E402
+from corkit.datasets.collect import CollectConfig, collect  # noqa: E402
+from corkit.datasets.teleop import WIDTH, KeyboardTeleop, _nav_scene, key_event, scripted  # noqa: E402
 from corkit.envs import make  # noqa: E402
 from corkit.errors import CorkitError  # noqa: E402
 

@@ -28,7 +28,6 @@ truncated, final_observation`` (the observation after the last step, so that D4R
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -36,6 +35,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 import pyarrow as pa
 
+from corkit import fsio
 from corkit.errors import CorkitError
 
 CODEBASE_VERSION = "v3.0"
@@ -53,6 +53,13 @@ COMPRESSION = "snappy"
 
 # CLI/--expert spelling → the LeRobot task string stored in the dataset.
 EXPERT_KINDS = {"reward": "reward_expert", "safe": "safe_expert", "human": "human"}
+
+
+def expert_sort_key(kind: Any) -> tuple[int, str]:
+    """Expert kinds in the paper's order (reward expert, safe expert, human), then the rest."""
+    order = list(EXPERT_KINDS.values())
+    kind = str(kind)
+    return (order.index(kind) if kind in order else len(order)), kind
 
 INDEX_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 STAT_NAMES = ("min", "max", "mean", "std", "count")
@@ -368,12 +375,9 @@ def next_file(chunk_index: int, file_index: int) -> tuple[int, int]:
 
 
 def write_bytes(path: Path, data: bytes) -> None:
-    """Write and fsync a file (inside a version's temporary directory)."""
+    """Write and fsync a file (inside a version's temporary directory, renamed later)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+    fsio.write_new(path, data)
 
 
 def write_json(path: Path, payload: Any) -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from corkit.benchmarks.datasets import synthetic_episodes
-from corkit.demos import load, open_catalog
+from corkit.datasets import load, open_catalog
 
 
 def two_versions(root, obs_dim, act_dim):

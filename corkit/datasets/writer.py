@@ -1,4 +1,4 @@
-"""Staging and committing a new dataset version (the design is in :mod:`corkit.demos.catalog`).
+"""Staging and committing a new dataset version (the design is in :mod:`corkit.datasets.catalog`).
 
 ``DatasetWriter`` holds the name's lock for its whole life. ``add_episode`` checks an episode
 (shapes, NaN/inf) and journals it as one complete parquet file; ``commit`` turns the journal
@@ -11,12 +11,12 @@ everything when a :class:`CorkitError` (bad input) ends the block.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
 import shutil
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,9 +25,11 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from corkit import __version__
-from corkit.demos import format as fmt
-from corkit.demos.catalog import JOURNAL_PREFIX, TMP_PREFIX, Catalog, NameLock, format_ref
+from corkit import __version__, fsio
+from corkit.datasets import lerobot as fmt
+from corkit.datasets.manifest import content_hash, read_manifest
+from corkit.datasets.refs import (JOURNAL_PREFIX, TMP_PREFIX, NameLock, committed_versions,
+                                  format_ref, remove_stale_temporaries, version_path)
 from corkit.errors import CorkitError
 from corkit.hashing import sha256_file
 
@@ -36,38 +38,22 @@ _ROW_GROUP_BYTES = 64 << 20  # big row groups read fastest; bounded so commits s
 _DATA_FILE = re.compile(r"^data/chunk-(\d+)/file-(\d+)\.parquet$")
 
 
-def content_hash(files: dict[str, dict[str, Any]]) -> str:
-    """sha256 over the sorted ``path sha256`` lines of a version's files."""
-    lines = "".join(f"{rel} {files[rel]['sha256']}\n" for rel in sorted(files))
-    return hashlib.sha256(lines.encode()).hexdigest()
-
-
-def read_manifest(version_dir: Path) -> dict[str, Any]:
-    path = version_dir / fmt.MANIFEST_PATH
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise CorkitError(f"{version_dir}: {fmt.MANIFEST_PATH} is missing; not a corkit dataset version") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CorkitError(f"{path} is corrupt ({exc}); restore it or delete the version") from None
-
-
 class DatasetWriter:
     """Stages episodes for the next version of one dataset name (see module docstring)."""
 
-    def __init__(self, catalog: Catalog, name: str, *, env_id: str, obs_dim: int, act_dim: int,
+    def __init__(self, root: Path, name: str, *, env_id: str, obs_dim: int, act_dim: int,
                  fps: int, source: str = "", fresh: bool = False):
-        self.catalog, self.name = catalog, name
+        self.name = name
         self.env_id, self.obs_dim, self.act_dim, self.fps = env_id, int(obs_dim), int(act_dim), int(fps)
-        self.directory = catalog.root / name
+        self.directory = Path(root) / name
         self.lock = NameLock(self.directory, name).acquire()
         try:
-            recover_orphans(catalog, name)  # a crashed writer's episodes become a version first
-            base = catalog._committed_versions(name)
+            recover_orphans(self.directory)  # a crashed writer's episodes become a version first
+            base = committed_versions(self.directory)
             self.base_version = base[-1] if base else None
             self.base_episodes = self.base_frames = 0
             if self.base_version is not None:
-                info = json.loads((catalog.path(name, self.base_version) / fmt.INFO_PATH).read_text())
+                info = json.loads((version_path(self.directory, self.base_version) / fmt.INFO_PATH).read_text())
                 self._check_base(info)
                 if fresh:  # the next version holds only the new episodes (a pipeline's rerun)
                     self.base_version = None
@@ -79,8 +65,8 @@ class DatasetWriter:
             spec = {"name": name, "env_id": env_id, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
                     "fps": self.fps, "base_version": self.base_version, "source": source,
                     "fresh": bool(fresh)}
-            fmt.write_json(self.journal / "journal.json.partial", spec)
-            os.replace(self.journal / "journal.json.partial", self.journal / "journal.json")
+            fsio.write_json(self.journal / "journal.json", spec, indent=4, ensure_ascii=False)
+            fsio.fsync_dir(self.directory)  # the journal folder itself survives a power cut
         except BaseException:
             self.lock.release()
             raise
@@ -119,11 +105,11 @@ class DatasetWriter:
         meta = fmt.episode_meta(ep)
         table = table.replace_schema_metadata({_EPISODE_META_KEY: json.dumps(meta).encode()})
         final = self.journal / "episodes" / f"{self.count:08d}.arrow"
-        tmp = final.with_suffix(".partial")
-        # Arrow IPC, uncompressed: journaling costs a memcpy, and the commit reads it memory-mapped
-        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as ipc:
-            ipc.write_table(table)
-        os.replace(tmp, final)  # a journal entry is complete or absent, never half-written
+        # Arrow IPC, uncompressed: journaling costs a memcpy, and the commit reads it memory-mapped.
+        # Atomic and fsynced: a journal entry is complete or absent, even after a power cut.
+        with fsio.atomic_path(final) as tmp:
+            with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as ipc:
+                ipc.write_table(table)
         self.count += 1
         self.frames += ep.length
         row = fmt.episode_row(meta, table, episode_index=index, from_index=0, chunk_index=0,
@@ -135,7 +121,7 @@ class DatasetWriter:
         if self.closed:
             raise RuntimeError("writer is closed")
         try:
-            self.version = commit_journal(self.catalog, self.name, self.journal)
+            self.version = commit_journal(self.directory, self.journal)
             return self.version
         finally:
             self._close()
@@ -173,14 +159,6 @@ def _link_or_copy(src: Path, dst: Path) -> str:
     except OSError:  # no hard links on this filesystem: fall back to a copy
         shutil.copy2(src, dst)
         return "copy"
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def _tasks_table(tasks: list[str]) -> pa.Table:
@@ -233,134 +211,168 @@ class _DataFiles:
             self.bytes = 0
 
 
-def commit_journal(catalog: Catalog, name: str, journal: Path) -> int | None:
-    """Build ``vK`` from a journal (caller holds the lock); returns K, or None if it was empty."""
-    directory = catalog.root / name
-    entries = []
-    for path in sorted((journal / "episodes").glob("*.arrow")):
-        try:  # only the newest entry can be damaged (a power cut); skip what cannot be read
-            with pa.memory_map(str(path)) as src:
-                t = pa.ipc.open_file(src).read_all()
-            entries.append((t.replace_schema_metadata(None), json.loads(t.schema.metadata[_EPISODE_META_KEY])))
-        except Exception:  # noqa: BLE001 - an unreadable journal entry is dropped, not fatal
-            continue
+
+
+@dataclass
+class _Base:
+    """What version K+1 inherits from version K (nothing for a first or ``fresh`` version)."""
+
+    version: int | None = None
+    files: dict[str, dict[str, Any]] = field(default_factory=dict)
+    rows: pa.Table | None = None  # meta/episodes rows of K
+    tasks: list[str] = field(default_factory=list)
+    episodes: int = 0
+    frames: int = 0
+    first_file: tuple[int, int] = (0, 0)  # where K+1's own data files start
+    sharing: str = "none"
+
+
+def commit_journal(directory: Path, journal: Path) -> int | None:
+    """Build ``vK`` of the name folder ``directory`` from a journal (caller holds the lock);
+    returns K, or None when the journal held no readable episode."""
+    entries = _read_journal(journal)
     if not entries:
         shutil.rmtree(journal, ignore_errors=True)
         return None
     spec = json.loads((journal / "journal.json").read_text())
-    obs_dim, act_dim, fps = spec["obs_dim"], spec["act_dim"], spec["fps"]
-    feats = fmt.features(obs_dim, act_dim)
-    schema = fmt.data_schema(feats)
-
-    versions = catalog._committed_versions(name)
-    base_version = versions[-1] if versions and not spec.get("fresh") else None
+    versions = committed_versions(directory)
     version = (versions[-1] if versions else 0) + 1
     tmp = directory / f"{TMP_PREFIX}v{version}-{journal.name[len(JOURNAL_PREFIX):]}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
 
-    files: dict[str, dict[str, Any]] = {}
-    sharing = "none"
-    base_rows: pa.Table | None = None
-    tasks: list[str] = []
-    first = (0, 0)
-    n_episodes = n_frames = 0
-    if base_version is not None:
-        base = catalog.path(name, base_version)
-        base_manifest = read_manifest(base)
-        info = json.loads((base / fmt.INFO_PATH).read_text())
-        n_episodes, n_frames = info["total_episodes"], info["total_frames"]
-        tasks = list(pd.read_parquet(base / fmt.TASKS_PATH).index)
-        base_rows = pq.read_table(sorted((base / "meta" / "episodes").glob("*/*.parquet")))
-        last = (0, -1)
-        for rel, meta in sorted(base_manifest["files"].items()):
-            if rel.startswith("data/"):
-                sharing = _link_or_copy(base / rel, tmp / rel)
-                files[rel] = {**meta, "shared_from": meta.get("shared_from", f"v{base_version}")}
-                m = _DATA_FILE.match(rel)
-                if m:
-                    last = max(last, (int(m.group(1)), int(m.group(2))))
-        first = fmt.next_file(*last) if last[1] >= 0 else (0, 0)
-
-    data = _DataFiles(tmp, schema, first)
-    rows, new_stats = [], []
-    first_new_episode = n_episodes
-    for t, meta in entries:
-        if meta["expert"] not in tasks:
-            tasks.append(meta["expert"])
-        n = t.num_rows
-        t = t.set_column(t.schema.get_field_index("episode_index"), "episode_index",
-                         pa.array(np.full(n, n_episodes, np.int64)))
-        t = t.set_column(t.schema.get_field_index("index"), "index",
-                         pa.array(np.arange(n_frames, n_frames + n, dtype=np.int64)))
-        t = t.set_column(t.schema.get_field_index("task_index"), "task_index",
-                         pa.array(np.full(n, tasks.index(meta["expert"]), np.int64)))
-        chunk, file = data.place(t)
-        stats = fmt.table_stats(t, feats)
-        new_stats.append(stats)
-        rows.append(fmt.episode_row(meta, t, episode_index=n_episodes, from_index=n_frames,
-                                    chunk_index=chunk, file_index=file, stats=stats))
-        n_episodes += 1
-        n_frames += n
-    data.close_file()
-
-    new_rows = fmt.episodes_table(rows, obs_dim, feats)
-    all_rows = new_rows if base_rows is None else pa.concat_tables([base_rows, new_rows])
-    old_stats = [] if base_rows is None else [
-        fmt.stats_from_row(r, feats) for r in base_rows.select(
-            [c for c in base_rows.column_names if c.startswith("stats/")]).to_pylist()]
-    stats = fmt.aggregate_stats(old_stats + new_stats)
-
-    episodes_file = tmp / fmt.EPISODES_PATH.format(chunk_index=0, file_index=0)
-    episodes_file.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(all_rows, episodes_file, compression=fmt.COMPRESSION)
-    pq.write_table(_tasks_table(tasks), tmp / fmt.TASKS_PATH, compression=fmt.COMPRESSION)
-    fmt.write_json(tmp / fmt.STATS_PATH, fmt.stats_to_json(stats))
-    fmt.write_json(tmp / fmt.INFO_PATH, fmt.info_dict(
-        fps=fps, feats=feats, total_episodes=n_episodes, total_frames=n_frames,
-        total_tasks=len(tasks), robot_type=spec["env_id"]))
-    fmt.write_bytes(tmp / fmt.README_PATH, fmt.README.encode())
-
-    for p in sorted(tmp.rglob("*")):
-        rel = p.relative_to(tmp).as_posix()
-        if p.is_file() and rel not in files:
-            files[rel] = {"sha256": sha256_file(p), "size": p.stat().st_size}
+    feats = fmt.features(spec["obs_dim"], spec["act_dim"])
+    base_version = versions[-1] if versions and not spec.get("fresh") else None
+    base = _share_base(directory, base_version, tmp)
+    rows, new_stats = _write_episodes(tmp, entries, base, feats)
+    n_episodes, n_frames = base.episodes + len(entries), base.frames + sum(t.num_rows for t, _ in entries)
+    _write_meta(tmp, spec, feats, base, rows, new_stats, n_episodes, n_frames)
+    files = _hash_files(tmp, base.files)
     manifest = {
         "format": "corkit-dataset/1",
-        "name": name, "version": version, "parent": base_version,
-        "env_id": spec["env_id"], "obs_dim": obs_dim, "act_dim": act_dim, "fps": fps,
-        "total_episodes": n_episodes, "total_frames": n_frames,
-        "new_episodes": [first_new_episode, n_episodes],
+        "name": directory.name, "version": version, "parent": base.version,
+        "env_id": spec["env_id"], "obs_dim": spec["obs_dim"], "act_dim": spec["act_dim"],
+        "fps": spec["fps"], "total_episodes": n_episodes, "total_frames": n_frames,
+        "new_episodes": [base.episodes, n_episodes],
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "corkit_version": __version__, "source": spec.get("source", ""),
-        "journal": journal.name[len(JOURNAL_PREFIX):], "sharing": sharing,
+        "journal": journal.name[len(JOURNAL_PREFIX):], "sharing": base.sharing,
         "content_hash": content_hash(files), "files": files,
     }
     fmt.write_json(tmp / fmt.MANIFEST_PATH, manifest)
-    for p in tmp.rglob("*"):
-        if p.is_file():
-            os.chmod(p, 0o444)  # immutable by convention; shared inodes are protected too
-    for d in sorted({p.parent for p in tmp.rglob("*")} | {tmp}, reverse=True):
-        _fsync_dir(d)
-    os.replace(tmp, catalog.path(name, version))  # the commit point
-    _fsync_dir(directory)
+    _publish(tmp, version_path(directory, version))
     shutil.rmtree(journal, ignore_errors=True)
     return version
 
 
-def recover_orphans(catalog: Catalog, name: str) -> list[int]:
-    """Commit the journals of dead writers of NAME (caller holds the lock)."""
-    directory = catalog.root / name
+def _read_journal(journal: Path) -> list[tuple[pa.Table, dict[str, Any]]]:
+    """The journaled episodes in order, each as (frame table, episode metadata)."""
+    entries = []
+    for path in sorted((journal / "episodes").glob("*.arrow")):
+        try:  # only the newest entry can be damaged (a crash mid-write); skip what cannot be read
+            with pa.memory_map(str(path)) as src:
+                t = pa.ipc.open_file(src).read_all()
+            entries.append((t.replace_schema_metadata(None), json.loads(t.schema.metadata[_EPISODE_META_KEY])))
+        except Exception:  # noqa: BLE001 - an unreadable journal entry is dropped, not fatal
+            continue
+    return entries
+
+
+def _share_base(directory: Path, base_version: int | None, tmp: Path) -> _Base:
+    """Hard-link (or copy) version K's data files into ``tmp`` and read its metadata."""
+    if base_version is None:
+        return _Base()
+    src = version_path(directory, base_version)
+    info = json.loads((src / fmt.INFO_PATH).read_text())
+    base = _Base(version=base_version, episodes=info["total_episodes"], frames=info["total_frames"],
+                 tasks=list(pd.read_parquet(src / fmt.TASKS_PATH).index),
+                 rows=pq.read_table(sorted((src / "meta" / "episodes").glob("*/*.parquet"))))
+    last = (0, -1)
+    for rel, meta in sorted(read_manifest(src)["files"].items()):
+        if rel.startswith("data/"):
+            base.sharing = _link_or_copy(src / rel, tmp / rel)
+            base.files[rel] = {**meta, "shared_from": meta.get("shared_from", f"v{base_version}")}
+            m = _DATA_FILE.match(rel)
+            if m:
+                last = max(last, (int(m.group(1)), int(m.group(2))))
+    base.first_file = fmt.next_file(*last) if last[1] >= 0 else (0, 0)
+    return base
+
+
+def _write_episodes(tmp: Path, entries, base: _Base, feats) -> tuple[list[dict], list[dict]]:
+    """Stream the new episodes into data files with their global indices; their meta rows."""
+    data = _DataFiles(tmp, fmt.data_schema(feats), base.first_file)
+    rows, new_stats = [], []
+    tasks = base.tasks
+    episode, frame = base.episodes, base.frames
+    for t, meta in entries:
+        if meta["expert"] not in tasks:
+            tasks.append(meta["expert"])
+        n = t.num_rows
+        for column, values in (("episode_index", np.full(n, episode, np.int64)),
+                               ("index", np.arange(frame, frame + n, dtype=np.int64)),
+                               ("task_index", np.full(n, tasks.index(meta["expert"]), np.int64))):
+            t = t.set_column(t.schema.get_field_index(column), column, pa.array(values))
+        chunk, file = data.place(t)
+        stats = fmt.table_stats(t, feats)
+        new_stats.append(stats)
+        rows.append(fmt.episode_row(meta, t, episode_index=episode, from_index=frame,
+                                    chunk_index=chunk, file_index=file, stats=stats))
+        episode += 1
+        frame += n
+    data.close_file()
+    return rows, new_stats
+
+
+def _write_meta(tmp: Path, spec, feats, base: _Base, rows, new_stats, n_episodes: int, n_frames: int) -> None:
+    """meta/episodes, tasks, stats and info (all rewritten: they cover every episode)."""
+    new_rows = fmt.episodes_table(rows, spec["obs_dim"], feats)
+    all_rows = new_rows if base.rows is None else pa.concat_tables([base.rows, new_rows])
+    old_stats = [] if base.rows is None else [
+        fmt.stats_from_row(r, feats) for r in base.rows.select(
+            [c for c in base.rows.column_names if c.startswith("stats/")]).to_pylist()]
+    episodes_file = tmp / fmt.EPISODES_PATH.format(chunk_index=0, file_index=0)
+    episodes_file.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(all_rows, episodes_file, compression=fmt.COMPRESSION)
+    pq.write_table(_tasks_table(base.tasks), tmp / fmt.TASKS_PATH, compression=fmt.COMPRESSION)
+    fmt.write_json(tmp / fmt.STATS_PATH, fmt.stats_to_json(fmt.aggregate_stats(old_stats + new_stats)))
+    fmt.write_json(tmp / fmt.INFO_PATH, fmt.info_dict(
+        fps=spec["fps"], feats=feats, total_episodes=n_episodes, total_frames=n_frames,
+        total_tasks=len(base.tasks), robot_type=spec["env_id"]))
+    fmt.write_bytes(tmp / fmt.README_PATH, fmt.README.encode())
+
+
+def _hash_files(tmp: Path, shared: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Size and sha256 of every file written into ``tmp`` (shared files keep their record)."""
+    files = dict(shared)
+    for p in sorted(tmp.rglob("*")):
+        rel = p.relative_to(tmp).as_posix()
+        if p.is_file() and rel not in files:
+            files[rel] = {"sha256": sha256_file(p), "size": p.stat().st_size}
+    return files
+
+
+def _publish(tmp: Path, dest: Path) -> None:
+    """Make the finished version read-only and durable, then rename it into place."""
+    for p in tmp.rglob("*"):
+        if p.is_file():
+            os.chmod(p, 0o444)  # immutable by convention; shared inodes are protected too
+    fsio.fsync_tree(tmp)
+    fsio.replace(tmp, dest)  # the commit point
+
+
+def recover_orphans(directory: Path) -> list[int]:
+    """Commit the journals of dead writers of the name folder ``directory`` (caller holds the lock)."""
     if not directory.is_dir():
         return []
-    catalog.remove_stale_temporaries(name)
+    remove_stale_temporaries(directory)
     made = []
     for journal in sorted(p for p in directory.iterdir() if p.name.startswith(JOURNAL_PREFIX)):
         token = journal.name[len(JOURNAL_PREFIX):]
-        versions = catalog._committed_versions(name)
+        versions = committed_versions(directory)
         if versions:
             try:
-                if read_manifest(catalog.path(name, versions[-1])).get("journal") == token:
+                if read_manifest(version_path(directory, versions[-1])).get("journal") == token:
                     shutil.rmtree(journal, ignore_errors=True)  # died after its commit point
                     continue
             except CorkitError:
@@ -370,7 +382,7 @@ def recover_orphans(catalog: Catalog, name: str) -> list[int]:
         except (OSError, ValueError):
             shutil.rmtree(journal, ignore_errors=True)  # died before its first episode
             continue
-        version = commit_journal(catalog, name, journal)
+        version = commit_journal(directory, journal)
         if version is not None:
             made.append(version)
     return made

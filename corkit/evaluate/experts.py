@@ -1,7 +1,7 @@
 """Expert datasets through the evaluation lens: the same metrics per expert kind.
 
 ``corkit eval --dataset NAME@V`` and ``corkit report --dataset`` read the recorded episodes'
-metadata (``corkit.demos.load(ref).episodes``: return, cost sum, violations, success, and
+metadata (``corkit.datasets.load(ref).episodes``: return, cost sum, violations, success, and
 crash / out_of_road where a task records them) and summarise them per expert kind exactly as
 :mod:`corkit.evaluate` summarises a policy's episodes (score = return − 5 · cost), so experts
 and agents share one table. Expert kinds are listed in the paper's order: reward expert, safe
@@ -16,8 +16,9 @@ from typing import Any
 
 from corkit.envs.registry import spec
 from corkit.errors import CorkitError
-from corkit.evaluate import SCORE_COST_COEF, EpisodeMetrics, summarize_episodes
-from corkit.reporting.stats import CI_METHOD
+from corkit.datasets.lerobot import expert_sort_key
+from corkit.evaluate.episodes import SCORE_COST_COEF, EpisodeMetrics, summarize_episodes
+from corkit.intervals import CI_METHOD
 
 DATASET_EVAL_SCHEMA = "corkit.eval-dataset/1"
 
@@ -27,7 +28,7 @@ _EPISODE_COLUMNS = ("expert", "return", "cost", "violations", "success")
 def summarize_episode_table(episodes: Any) -> dict[str, dict[str, Any]]:
     """Per expert kind, the seven metric summaries of a dataset's episode table.
 
-    ``episodes`` is the pandas DataFrame of ``corkit.demos.load(ref).episodes`` (columns
+    ``episodes`` is the pandas DataFrame of ``corkit.datasets.load(ref).episodes`` (columns
     ``expert, return, cost, violations, success`` and optionally ``crash, out_of_road``).
     """
     missing = [c for c in _EPISODE_COLUMNS if c not in episodes.columns]
@@ -41,13 +42,12 @@ def summarize_episode_table(episodes: Any) -> dict[str, dict[str, Any]]:
     return out
 
 
-_EXPERT_ORDER = {"reward_expert": 0, "safe_expert": 1, "human": 2}
 
 
 def _by_expert(episodes: Any) -> list[tuple[str, Any]]:
     """Episode groups per expert kind, in the paper's order: reward, safe, human, others."""
     groups = [(str(kind), frame) for kind, frame in episodes.groupby("expert", sort=True)]
-    return sorted(groups, key=lambda g: (_EXPERT_ORDER.get(g[0], 3), g[0]))
+    return sorted(groups, key=lambda g: expert_sort_key(g[0]))
 
 
 def dataset_rows(frame: Any) -> list[EpisodeMetrics]:
@@ -69,12 +69,10 @@ def dataset_rows(frame: Any) -> list[EpisodeMetrics]:
 
 
 def load_dataset(ref: str, root: Path | None = None) -> Any:
-    """``corkit.demos.load(ref, root)``, imported lazily (root None: $CORKIT_DATASETS or ./datasets)."""
-    try:
-        from corkit.demos import load as _load
-    except ImportError as exc:
-        raise CorkitError(f"cannot load dataset '{ref}': corkit.demos is unavailable ({exc})") from None
-    return _load(ref, root)
+    """``corkit.datasets.load(ref, root)`` (root None: $CORKIT_DATASETS or ./datasets)."""
+    from corkit.datasets import load as load_version  # pandas/pyarrow: only when a dataset is read
+
+    return load_version(ref, root)
 
 
 def evaluate_dataset(ref: str, root: Path | None = None) -> dict[str, Any]:

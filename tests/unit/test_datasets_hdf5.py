@@ -4,9 +4,9 @@ import h5py
 import numpy as np
 import pytest
 
-from corkit.demos import load, open_catalog
-from corkit.demos.collect import CollectConfig, collect
-from corkit.demos.hdf5 import DSRL_KEYS, export_hdf5, import_hdf5
+from corkit.datasets import load, open_catalog
+from corkit.datasets.collect import CollectConfig, collect
+from corkit.datasets.hdf5 import DSRL_KEYS, export_hdf5, import_hdf5
 from corkit.errors import CorkitError
 
 

@@ -22,9 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from corkit.demos import format as fmt
-from corkit.demos.api import Dataset
-from corkit.demos.catalog import open_catalog
+from corkit.datasets import lerobot as fmt
+from corkit.datasets.api import Dataset
+from corkit.datasets.catalog import open_catalog
+from corkit import fsio
 from corkit.errors import CorkitError
 
 FORMAT = "corkit-dsrl/1"
@@ -64,17 +65,13 @@ def export_hdf5(ds: Dataset, out: str | os.PathLike) -> Path:
     if out.is_dir():
         raise CorkitError(f"--out {out} is a directory; give a file path such as {out / (ds.name + '.h5')}")
     arrays = to_arrays(ds)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.partial")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        _write_hdf5(tmp, ds, arrays)
-        os.replace(tmp, out)
+        with fsio.atomic_path(out) as tmp:
+            _write_hdf5(tmp, ds, arrays)
     except OSError as exc:  # an unwritable place is the user's to fix, not a traceback
         reason = os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
         raise CorkitError(f"cannot write {out}: {reason}; choose another --out") from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return out
 
 

@@ -6,16 +6,10 @@ from typing import Any
 
 import numpy as np
 
-from corkit.demos.api import Dataset
-from corkit.demos.catalog import Catalog
+from corkit.datasets.api import Dataset
+from corkit.datasets.catalog import Catalog
+from corkit.datasets.lerobot import expert_sort_key
 
-
-# expert kinds in the paper's order (reward expert, safe expert, human), as `corkit eval` lists them
-_EXPERT_ORDER = {"reward_expert": 0, "safe_expert": 1, "human": 2}
-
-
-def _expert_key(kind: Any) -> tuple[int, str]:
-    return _EXPERT_ORDER.get(str(kind), 3), str(kind)
 
 
 def _std(values: Any) -> float | None:
@@ -31,7 +25,7 @@ def catalog_rows(catalog: Catalog) -> list[dict[str, Any]]:
         for version in catalog.versions(name):
             ds = Dataset(catalog.path(name, version), name=name, version=version)
             counts = ds.episodes["expert"].value_counts()
-            counts = counts[sorted(counts.index, key=_expert_key)]
+            counts = counts[sorted(counts.index, key=expert_sort_key)]
             rows.append({
                 "ref": ds.ref, "name": name, "version": version,
                 "episodes": ds.num_episodes, "frames": ds.num_frames,
@@ -47,7 +41,7 @@ def describe(ds: Dataset) -> dict[str, Any]:
     """Identity of a version plus return/cost/violations/success statistics per expert kind."""
     eps = ds.episodes
     experts = {}
-    groups = sorted(eps.groupby("expert", sort=False), key=lambda kg: _expert_key(kg[0]))
+    groups = sorted(eps.groupby("expert", sort=False), key=lambda kg: expert_sort_key(kg[0]))
     for kind, g in groups:
         experts[str(kind)] = {
             "episodes": int(len(g)), "frames": int(g["length"].sum()),

@@ -4,16 +4,16 @@ Action sources (one per collect):
 
 * a scripted **controller** (``corkit.envs.controllers.make_controller``; honest stand-ins for
   trained experts, e.g. ``greedy`` / ``cautious``);
-* a trained **policy** (``corkit.train.load_policy(path)``, imported lazily; it must have been
+* a trained **policy** (``corkit.training.load_policy(path)``, passed in as ``policy_loader``; it must have been
   trained on the same env with the same observation size);
-* a **human** at the keyboard (:mod:`corkit.demos.teleop`).
+* a **human** at the keyboard (:mod:`corkit.datasets.teleop`).
 
 Episode ``i`` of a collect is reset with seed ``seed + i`` (a discarded teleop episode uses up
 its seed), so every episode can be replayed on its own; the seed is stored with it. Actions are
 clipped to the action space before ``env.step`` and stored as sent. An episode ends when the
 env terminates or truncates, or after the task's episode length (then it counts as truncated).
 
-Crash safety comes from the writer (see :mod:`corkit.demos.catalog`): finished episodes are
+Crash safety comes from the writer (see :mod:`corkit.datasets.catalog`): finished episodes are
 journaled as they end and committed as one new version at the end, on Ctrl-C, on an env or
 policy failure, or after a kill -9 by the next corkit process that opens the dataset.
 """
@@ -26,9 +26,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from corkit.demos import format as fmt
-from corkit.demos.api import Dataset
-from corkit.demos.catalog import open_catalog
+from corkit.datasets import lerobot as fmt
+from corkit.datasets.api import Dataset
+from corkit.datasets.catalog import open_catalog
 from corkit.errors import CorkitError
 
 
@@ -44,6 +44,9 @@ class CollectConfig:
     seed: int = 0
     controller: str | None = None  # a scripted controller of the env's family …
     policy: str | Path | None = None  # … or a training run / checkpoint (not for human)
+    # How ``policy`` becomes an actor: ``corkit.training.load_policy``, handed in by the caller
+    # (datasets sit below training in the layers, so this module cannot import it).
+    policy_loader: Callable[[str | Path], Any] | None = None
     deterministic: bool = True  # policy: act with the mean action
     max_steps: int | None = None  # per-episode cap; default the task's episode length
     fps: int | None = None  # the dataset's fps; default from the env (1/dt) or 10
@@ -90,12 +93,9 @@ def _env_fps(env) -> int:
 
 
 def _policy_source(cfg: CollectConfig, obs_dim: int) -> Source:
-    try:
-        from corkit.train import load_policy
-    except ImportError:
-        raise CorkitError("--policy needs corkit.train, which this corkit build does not have; "
-                          "use --controller instead") from None
-    policy = load_policy(cfg.policy)
+    if cfg.policy_loader is None:
+        raise ValueError("CollectConfig.policy needs a policy_loader (corkit.training.load_policy)")
+    policy = cfg.policy_loader(cfg.policy)
     if getattr(policy, "env_id", cfg.env_id) != cfg.env_id:
         raise CorkitError(f"policy {cfg.policy} was trained on env '{policy.env_id}', not "
                           f"'{cfg.env_id}'; pass --env {policy.env_id} or another policy")
@@ -116,7 +116,7 @@ def make_source(cfg: CollectConfig, env, obs_dim: int) -> Source:
         return Source(act=ctrl.act, reset=ctrl.reset, controller=ctrl.name)
     if cfg.policy:
         return _policy_source(cfg, obs_dim)
-    from corkit.demos.teleop import KeyboardTeleop
+    from corkit.datasets.teleop import KeyboardTeleop
 
     teleop = KeyboardTeleop(env, cfg.env_id, fps=cfg.teleop_fps, script=cfg.teleop_script)
     return Source(act=teleop.act, reset=teleop.reset, controller="keyboard", teleop=teleop,

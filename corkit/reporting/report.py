@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from corkit.errors import CorkitError
-from corkit.reporting.files import atomic_write_json, atomic_write_text, ensure_output_dir
-from corkit.reporting.experts import evaluate_dataset
+from corkit.fsio import ensure_output_dir, write_result_json, write_result_text
+from corkit.evaluate.experts import evaluate_dataset
 from corkit.reporting import runs as runs_mod
 from corkit.reporting import tables as tables_mod
 from corkit.reporting.runs import FINAL_WINDOW, RunRecord
@@ -138,8 +138,8 @@ def build_report(cfg: ReportConfig) -> Report:
         "warnings": warnings,
     }
     md_path = out / "report.md"
-    atomic_write_text(md_path, render_markdown(tables, figures, thresholds, warnings, cfg))
-    atomic_write_json(out / "report.json", payload)
+    write_result_text(md_path, render_markdown(tables, figures, thresholds, warnings, cfg))
+    write_result_json(out / "report.json", payload)
     return Report(tables, figures, warnings, md_path, payload)
 
 

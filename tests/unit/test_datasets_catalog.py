@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from corkit.benchmarks.datasets import synthetic_episodes
-from corkit.demos import Catalog, load, open_catalog, parse_ref, resolve_root
-from corkit.demos import writer as writer_mod
+from corkit.datasets import Catalog, load, open_catalog, parse_ref, resolve_root
+from corkit.datasets import writer as writer_mod
 from corkit.errors import CorkitError, UnknownIdError
 
 
@@ -219,7 +219,7 @@ def test_iter_batches_and_to_torch(tmp_path):
     batches = list(ds.iter_batches(batch_size=16))
     assert all(b.num_rows <= 16 for b in batches) and sum(b.num_rows for b in batches) == 100
     assert batches[0].schema.names == ["episode_index", "observation.state"]
-    from corkit.demos.format import column_to_numpy
+    from corkit.datasets.lerobot import column_to_numpy
 
     streamed = np.concatenate([column_to_numpy(b.column(1), 3) for b in batches])
     np.testing.assert_array_equal(streamed, ds.states())

@@ -1,15 +1,14 @@
 """Collection on the toy CMDP: recording is faithful (replayed step by step), provenance,
 policies, config errors, bad env output, interrupts."""
 
-import sys
 import types
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
-from corkit.demos import load, open_catalog
-from corkit.demos.collect import CollectConfig, collect
+from corkit.datasets import load, open_catalog
+from corkit.datasets.collect import CollectConfig, collect
 from corkit.envs import EnvSpec, make, registry
 from corkit.envs.toy import ToyCMDP
 from corkit.errors import CorkitError, UnknownIdError
@@ -91,10 +90,9 @@ class FakePolicy:
 
 
 @pytest.fixture
-def fake_train(monkeypatch):
-    """corkit.train.load_policy stand-in (the training module is written in parallel)."""
-    module = types.ModuleType("corkit.train")
-    module.made = {}
+def fake_train():
+    """A ``corkit.training.load_policy`` stand-in, handed to collect as its policy_loader."""
+    module = types.SimpleNamespace(made={})
 
     def load_policy(path):
         policy = module.made.get(str(path)) or FakePolicy()
@@ -102,12 +100,12 @@ def fake_train(monkeypatch):
         return policy
 
     module.load_policy = load_policy
-    monkeypatch.setitem(sys.modules, "corkit.train", module)
     return module
 
 
 def test_policy_source_records_provenance(tmp_path, fake_train):
-    ds = collect(cfg(tmp_path, controller=None, policy="runs/toy-ppo", episodes=2))
+    ds = collect(cfg(tmp_path, controller=None, policy="runs/toy-ppo", episodes=2,
+                    policy_loader=fake_train.load_policy))
     e = ds.episodes
     assert list(e.policy_id) == ["runs/toy-ppo@step-1000"] * 2
     assert list(e.policy_hash) == ["ab" * 32] * 2 and list(e.controller) == ["", ""]
@@ -118,10 +116,10 @@ def test_policy_source_records_provenance(tmp_path, fake_train):
 def test_policy_for_another_env_or_obs_size_is_rejected(tmp_path, fake_train):
     fake_train.made["p1"] = FakePolicy(env_id="point-goal1")
     with pytest.raises(CorkitError, match="trained on env 'point-goal1', not 'toy-cmdp'"):
-        collect(cfg(tmp_path, controller=None, policy="p1"))
+        collect(cfg(tmp_path, controller=None, policy="p1", policy_loader=fake_train.load_policy))
     fake_train.made["p2"] = FakePolicy(obs_dim=24)
     with pytest.raises(CorkitError, match="expects 24-dim observations but env 'toy-cmdp' gives 2"):
-        collect(cfg(tmp_path, controller=None, policy="p2"))
+        collect(cfg(tmp_path, controller=None, policy="p2", policy_loader=fake_train.load_policy))
     assert open_catalog(tmp_path).names() == []
 
 

@@ -1,0 +1,169 @@
+"""Atomic, durable file writes: the one place corkit replaces a file or a directory.
+
+A reader of any corkit artefact (checkpoint, ``eval.json``, report, store manifest, dataset
+version, pipeline state, journal) sees the old content or the new one, never a mix, and what
+was acknowledged survives a power cut. The recipe, in every writer:
+
+1. write to a temporary file *in the same directory* (a rename across file systems is a copy);
+2. flush and ``fsync`` the file, so its bytes are on disk before its name is;
+3. ``os.replace`` it onto the target (atomic on POSIX);
+4. ``fsync`` the directory, so the rename itself is on disk.
+
+A failure anywhere (an exception, ENOSPC, a kill before step 3) leaves the target untouched
+and removes the temporary file where it can.
+
+Result files (``eval.json``, reports) also get the user-facing checks: an output path that
+cannot be used (a folder where a file is wanted, an unwritable place) is a user mistake, a
+:class:`CorkitError` naming the option, raised before the work that would produce the file.
+A leaf module: it imports only :mod:`corkit.errors`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import IO, Any, Iterator
+
+from corkit.errors import CorkitError
+
+
+def fsync_dir(path: str | os.PathLike) -> None:
+    """Make a directory's entries (new names, renames) durable."""
+    fd = os.open(os.fspath(path), os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _temp_name(path: Path) -> Path:
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    umask = os.umask(0)  # mkstemp makes 0600 files; give the usual mode (0666 less the umask)
+    os.umask(umask)
+    os.chmod(name, 0o666 & ~umask)
+    return Path(name)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """A temporary path beside ``path`` for writers that want a file name (pyarrow, h5py).
+
+    The caller writes the file there; on a clean exit it is fsynced and renamed onto ``path``.
+    """
+    path = Path(path)
+    tmp = _temp_name(path)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike, mode: str = "wb", **kwargs: Any) -> Iterator[IO]:
+    """``open(path, mode)`` whose content appears at ``path`` only when the block succeeds."""
+    if not mode.startswith("w"):
+        raise ValueError(f"atomic_open writes a whole file; mode must start with 'w', got {mode!r}")
+    with atomic_path(path) as tmp:
+        with open(tmp, mode, **kwargs) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    with atomic_open(path, "wb") as fh:
+        fh.write(data)
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+    write_bytes(path, text.encode("utf-8"))
+
+
+def write_json(path: str | os.PathLike, payload: Any, **dumps: Any) -> None:
+    """``json.dumps(payload, **dumps)`` plus a final newline (default indent 2)."""
+    dumps.setdefault("indent", 2)
+    write_text(path, json.dumps(payload, **dumps) + "\n")
+
+
+def write_new(path: str | os.PathLike, data: bytes) -> None:
+    """Write and fsync a file inside a directory nobody reads yet (a version being built).
+
+    No rename: the directory itself is renamed into place later with :func:`replace`.
+    """
+    with open(path, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def fsync_tree(root: str | os.PathLike) -> None:
+    """fsync every file and directory under ``root`` (before renaming the tree into place)."""
+    for directory, _, files in os.walk(root):
+        for name in files:
+            with open(os.path.join(directory, name), "rb") as fh:
+                os.fsync(fh.fileno())
+        fsync_dir(directory)
+
+
+def replace(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+    """Atomically rename ``src`` onto ``dst`` (a file, or a directory onto a missing or empty
+    one) and make the rename durable in both parent directories."""
+    src, dst = Path(src), Path(dst)
+    os.replace(src, dst)
+    fsync_dir(dst.parent)
+    if src.parent != dst.parent:
+        fsync_dir(src.parent)
+
+
+# ------------------------------------------------------------------ result files (user-facing)
+def _reason(exc: OSError) -> str:
+    return os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
+
+
+def check_output_file(path: str | os.PathLike, option: str) -> None:
+    """Fail early (before any work) when ``path`` cannot be written as a file; creates nothing."""
+    path = Path(path)
+    if path.is_dir():
+        raise CorkitError(f"{option} {path} is a folder; give a file path such as {path / 'eval.json'}")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise CorkitError(f"cannot write {option} {path}: {parent} is not a writable folder; "
+                          f"choose another {option}")
+
+
+def ensure_output_dir(path: str | os.PathLike, option: str) -> Path:
+    """Create the folder ``path`` for results, or fail with one line naming ``option``."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise CorkitError(f"{option} {path} is a file, not a folder; choose another {option}")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CorkitError(f"cannot create {option} folder {path} ({_reason(exc)}); "
+                          f"choose another {option}") from None
+    return path
+
+
+def write_result_text(path: str | os.PathLike, text: str) -> None:
+    """:func:`write_text` for a result file: creates its folder, one-line errors."""
+    path = Path(path)
+    if path.is_dir():
+        raise CorkitError(f"cannot write {path}: it is a folder; give a file path")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text(path, text)
+    except OSError as exc:  # an unwritable place (or a full disk) is the user's to fix
+        raise CorkitError(f"cannot write {path} ({_reason(exc)}); choose another location") from None
+
+
+def write_result_json(path: str | os.PathLike, payload: Any) -> None:
+    write_result_text(path, json.dumps(payload, indent=2, allow_nan=False) + "\n")
