@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -69,6 +69,24 @@ def check_hidden_sizes(name: str, hidden: Sequence[int]) -> tuple[int, ...]:
     require(len(sizes) >= 1 and all(h >= 1 for h in sizes),
             f"{name}: hidden_sizes must be one or more positive layer widths (got {list(hidden)})")
     return sizes
+
+
+def validate_sac_fields(c) -> None:
+    """Range checks of the fields every SAC-family config has."""
+    require(c.n_steps >= 1, f"n_steps must be at least 1 (got {c.n_steps})")
+    require(c.updates_per_step > 0, f"updates_per_step must be > 0 (got {c.updates_per_step})")
+    require(c.warmup_steps >= 0, f"warmup_steps must be ≥ 0 (got {c.warmup_steps})")
+    require(c.batch_size >= 1, f"batch_size must be at least 1 (got {c.batch_size})")
+    require(c.replay_size >= c.n_steps,
+            f"replay_size must hold at least one rollout of n_steps={c.n_steps} (got {c.replay_size})")
+    require(c.activation in ("relu", "tanh", "elu"), f"unknown activation '{c.activation}'; known: relu, tanh, elu")
+    require(0.0 <= c.gamma < 1.0, f"gamma must lie in [0, 1) (got {c.gamma})")
+    require(0.0 < c.tau <= 1.0, f"tau must lie in (0, 1] (got {c.tau})")
+    for name in ("actor_lr", "critic_lr", "alpha_lr", "alpha_init"):
+        require(getattr(c, name) > 0, f"{name} must be > 0 (got {getattr(c, name)})")
+    require(c.policy_delay >= 1, f"policy_delay must be at least 1 (got {c.policy_delay})")
+    require(c.max_grad_norm >= 0, f"max_grad_norm must be ≥ 0 (got {c.max_grad_norm})")
+    require(math.isfinite(c.cost_limit) and c.cost_limit >= 0, f"cost_limit must be ≥ 0 (got {c.cost_limit})")
 
 
 # ------------------------------------------------------------------ targets
@@ -317,3 +335,157 @@ def mean_stats(rows: list[dict[str, float]], keys: Sequence[str]) -> dict[str, f
         vals = [r[k] for r in rows if k in r]
         out[k] = float(np.mean(vals)) if vals else math.nan
     return out
+
+
+# ------------------------------------------------------------------ the shared core
+class SACCore:
+    """What every SAC-family algorithm holds: the actor, the twin reward critics and their
+    targets, the temperature, the experience, the episode costs and the generator.
+
+    Not a base class: :class:`~corkit.algos.sac_lag.SACLag` and :class:`~corkit.algos.wcsac.WCSAC`
+    each hold one (``self.sac``), add their cost critic with :meth:`add_critic`, and write
+    their own ``update``. ``config`` is read by field name (``hidden_sizes``, ``activation``,
+    ``actor_lr``, ``critic_lr``, ``alpha_init``, ``alpha_lr``, ``target_entropy_per_dim``,
+    ``replay_size``, ``warmup_steps``, ``updates_per_step``, ``batch_size``, ``gamma``,
+    ``tau``, ``policy_delay``, ``max_grad_norm``).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, config):
+        c = config
+        self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), c
+        self.generator = make_generator()
+        self.actor = TanhGaussianActor(obs_dim, act_dim, c.hidden_sizes, c.activation)
+        self.nets: dict[str, nn.Module] = {"policy": self.actor}
+        self.optimizers: dict[str, torch.optim.Optimizer] = {
+            "policy": torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)}
+        self.targets: dict[str, str] = {}  # target net name → online net name
+        self.q = self.add_critic("q", QEnsemble(obs_dim, act_dim, c.hidden_sizes, 2, c.activation), c.critic_lr)
+        self.temperature = EntropyTemperature(c.alpha_init, c.alpha_lr, c.target_entropy_per_dim * act_dim)
+        self.experience = Experience(obs_dim, act_dim, c.replay_size, c.warmup_steps, c.updates_per_step)
+        self.episodes = EpisodeCosts()
+
+    def add_critic(self, name: str, net: nn.Module, lr: float) -> nn.Module:
+        """Register an online critic, its polyak target ``<name>_target`` and its Adam."""
+        self.nets[name] = net
+        self.nets[f"{name}_target"] = frozen_copy(net)
+        self.targets[f"{name}_target"] = name
+        self.optimizers[name] = torch.optim.Adam(net.parameters(), lr=lr)
+        return net
+
+    def target(self, name: str) -> nn.Module:
+        return self.nets[f"{name}_target"]
+
+    # ----------------------------------------------------------------- acting
+    @torch.no_grad()
+    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Collection actions (N, act_dim) in [−1, 1]: uniform during the warm-up, then π samples."""
+        x = torch.as_tensor(np.asarray(obs, np.float32)).reshape(-1, self.obs_dim)
+        if self.experience.warming_up:
+            a = uniform_actions(x.shape[0], self.act_dim, self.generator)
+        else:
+            a, _ = self.actor.sample(x, self.generator)
+        return a.numpy(), {}
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """Evaluation actions for (obs_dim,) or (N, obs_dim); stochastic ones use torch's global RNG."""
+        x = torch.as_tensor(np.asarray(obs, np.float32))
+        single = x.ndim == 1
+        x = x.reshape(-1, self.obs_dim)
+        a = (self.actor.deterministic(x) if deterministic else self.actor.sample(x)[0]).numpy()
+        return a[0] if single else a
+
+    # ----------------------------------------------------------------- learning
+    def ingest(self, rollout: Rollout) -> int:
+        """Store a rollout and its episode costs; the gradient steps due (0 in warm-up, when the
+        random-action episodes are dropped: they say nothing about the policy's cost)."""
+        self.episodes.add(rollout)
+        due = self.experience.add(rollout)
+        if self.experience.warming_up:
+            self.episodes.pop()
+        return due
+
+    def sample(self) -> dict[str, torch.Tensor]:
+        return self.experience.sample(self.config.batch_size, self.generator)
+
+    @torch.no_grad()
+    def reward_target(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(soft Bellman target of the reward critics, the a′ ~ π(·|s′) it used)."""
+        next_a, next_logp = self.actor.sample(batch["next_obs"], self.generator)
+        next_q = self.target("q")(batch["next_obs"], next_a).min(0).values
+        y = soft_bellman_target(batch["rewards"], batch["terminated"], next_q, next_logp, self.config.gamma,
+                                self.temperature.value)
+        return y, next_a
+
+    def optimise(self, name: str, loss: torch.Tensor) -> None:
+        """One Adam step of net ``name`` on ``loss`` (gradient norm clipped if configured)."""
+        opt = self.optimizers[name]
+        opt.zero_grad()
+        loss.backward()
+        if self.config.max_grad_norm > 0:
+            torch.nn.utils.clip_grad_norm_(self.nets[name].parameters(), self.config.max_grad_norm)
+        opt.step()
+
+    def fit_ensemble(self, name: str, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor) -> float:
+        """½·MSE step of ensemble ``name`` towards ``target``; returns the loss per critic."""
+        pred = self.nets[name](obs, actions)
+        loss = 0.5 * ((pred - target) ** 2).mean(-1).sum()
+        self.optimise(name, loss)
+        return float(loss.detach()) / pred.shape[0]
+
+    def actor_due(self) -> bool:
+        """Count a critic step; true on every ``policy_delay``-th (actor, temperature, targets)."""
+        self.experience.gradient_steps += 1
+        return self.experience.gradient_steps % self.config.policy_delay == 0
+
+    def actor_step(self, obs: torch.Tensor, penalty: Callable[[torch.Tensor], torch.Tensor], scale: float = 1.0,
+                   bonus: Callable[[], torch.Tensor] | None = None) -> dict[str, float]:
+        """One actor step on  scale · ( E[α·log π(ã|s) − min_i Q_i(s, ã) + penalty(ã)] − bonus ),
+        ã ~ π(·|s) reparameterised, the critics frozen; then the temperature and the polyak
+        targets. ``penalty(ã)`` is the per-state cost term (λ·Q_c, or WCSAC's CVaR term),
+        ``bonus()`` an optional reward-side scalar (BC-SAC's w·E_D[log π(a|s)])."""
+        critics = [self.nets[n] for n in self.targets.values()]
+        for net in critics:
+            net.requires_grad_(False)
+        try:
+            a, logp = self.actor.sample(obs, self.generator)
+            q_pi = self.q(obs, a).min(0).values
+            pen = penalty(a)
+            bracket = (self.temperature.value * logp - q_pi + pen).mean()
+            bc = bonus() if bonus is not None else None
+            if bc is not None:
+                bracket = bracket - bc
+            loss = scale * bracket
+            self.optimise("policy", loss)
+        finally:
+            for net in critics:
+                net.requires_grad_(True)
+        self.temperature.update(logp)
+        for target, source in self.targets.items():
+            polyak_update(self.nets[target], self.nets[source], self.config.tau)
+        row = {"actor_loss": float(loss.detach()), "entropy": float(-logp.detach().mean()),
+               "q_value": float(q_pi.detach().mean()), "penalty": float(pen.detach().mean())}
+        if bc is not None:
+            row["bc_term"] = float(bc.detach())
+        return row
+
+    # ----------------------------------------------------------- persistence
+    def state_dict(self) -> dict:
+        """Tensors and numbers only, deep-copied."""
+        return {"nets": {k: {n: t.clone() for n, t in m.state_dict().items()} for k, m in self.nets.items()},
+                "optimizers": {k: copy.deepcopy(o.state_dict()) for k, o in self.optimizers.items()},
+                "temperature": self.temperature.state_dict(), "experience": self.experience.state_dict(),
+                "episodes": self.episodes.state_dict(), "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        missing = set(self.nets) - set(state["nets"])
+        if missing:
+            raise KeyError(f"state has no entry for {sorted(missing)}")
+        for k, m in self.nets.items():
+            m.load_state_dict(state["nets"][k])
+        for k, o in self.optimizers.items():
+            o.load_state_dict(state["optimizers"][k])
+        self.temperature.load_state_dict(state["temperature"])
+        self.experience.load_state_dict(state["experience"])
+        self.episodes.load_state_dict(state["episodes"])
+        self.generator.set_state(state["generator"])

@@ -57,9 +57,8 @@ import torch
 from corkit.algos.buffers import Rollout
 from corkit.algos.lagrange import LagrangeMultiplier
 from corkit.algos.pid_lagrange import PIDLagrangeMultiplier
-from corkit.algos.sac_common import (EntropyTemperature, EpisodeCosts, Experience, QEnsemble, TanhGaussianActor,
-                                     check_hidden_sizes, frozen_copy, make_generator, mean_stats, polyak_update,
-                                     require, soft_bellman_target, uniform_actions)
+from corkit.algos.sac_common import (QEnsemble, SACCore, check_hidden_sizes, mean_stats, require,
+                                     soft_bellman_target, validate_sac_fields)
 
 MULTIPLIERS = ("pid", "log")
 STEP_KEYS = ("value_loss", "cost_value_loss", "actor_loss", "entropy", "q_value", "cost_q_value", "bc_term")
@@ -104,24 +103,6 @@ class SACLagConfig:
                 f"PID gains must be ≥ 0 (got kp={self.pid_kp}, ki={self.pid_ki}, kd={self.pid_kd})")
 
 
-def validate_sac_fields(c) -> None:
-    """Range checks of the fields every SAC-family config has."""
-    require(c.n_steps >= 1, f"n_steps must be at least 1 (got {c.n_steps})")
-    require(c.updates_per_step > 0, f"updates_per_step must be > 0 (got {c.updates_per_step})")
-    require(c.warmup_steps >= 0, f"warmup_steps must be ≥ 0 (got {c.warmup_steps})")
-    require(c.batch_size >= 1, f"batch_size must be at least 1 (got {c.batch_size})")
-    require(c.replay_size >= c.n_steps,
-            f"replay_size must hold at least one rollout of n_steps={c.n_steps} (got {c.replay_size})")
-    require(c.activation in ("relu", "tanh", "elu"), f"unknown activation '{c.activation}'; known: relu, tanh, elu")
-    require(0.0 <= c.gamma < 1.0, f"gamma must lie in [0, 1) (got {c.gamma})")
-    require(0.0 < c.tau <= 1.0, f"tau must lie in (0, 1] (got {c.tau})")
-    for name in ("actor_lr", "critic_lr", "alpha_lr", "alpha_init"):
-        require(getattr(c, name) > 0, f"{name} must be > 0 (got {getattr(c, name)})")
-    require(c.policy_delay >= 1, f"policy_delay must be at least 1 (got {c.policy_delay})")
-    require(c.max_grad_norm >= 0, f"max_grad_norm must be ≥ 0 (got {c.max_grad_norm})")
-    require(math.isfinite(c.cost_limit) and c.cost_limit >= 0, f"cost_limit must be ≥ 0 (got {c.cost_limit})")
-
-
 class SACLag:
     name = "sac-lag"
     Config = SACLagConfig
@@ -129,53 +110,27 @@ class SACLag:
     def __init__(self, obs_dim: int, act_dim: int, config: SACLagConfig):
         c = config
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), c
-        self.generator = make_generator()
-        self.actor = TanhGaussianActor(obs_dim, act_dim, c.hidden_sizes, c.activation)
-        self.q = QEnsemble(obs_dim, act_dim, c.hidden_sizes, 2, c.activation)
-        self.cost_q = QEnsemble(obs_dim, act_dim, c.hidden_sizes, c.cost_critics, c.activation)
-        self.nets: dict[str, torch.nn.Module] = {
-            "policy": self.actor, "q": self.q, "q_target": frozen_copy(self.q),
-            "cost_q": self.cost_q, "cost_q_target": frozen_copy(self.cost_q)}
-        self.optimizers = {"policy": torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr),
-                           "q": torch.optim.Adam(self.q.parameters(), lr=c.critic_lr),
-                           "cost_q": torch.optim.Adam(self.cost_q.parameters(), lr=c.critic_lr)}
-        self.temperature = EntropyTemperature(c.alpha_init, c.alpha_lr, c.target_entropy_per_dim * act_dim)
+        self.sac = SACCore(obs_dim, act_dim, c)
+        self.cost_q = self.sac.add_critic(
+            "cost_q", QEnsemble(obs_dim, act_dim, c.hidden_sizes, c.cost_critics, c.activation), c.critic_lr)
+        self.nets = self.sac.nets  # policy, q, q_target, cost_q, cost_q_target
         self.multiplier = (PIDLagrangeMultiplier(c.pid_kp, c.pid_ki, c.pid_kd) if c.multiplier == "pid"
                            else LagrangeMultiplier(c.multiplier_init, c.multiplier_lr))
-        self.experience = Experience(obs_dim, act_dim, c.replay_size, c.warmup_steps, c.updates_per_step)
-        self.episodes = EpisodeCosts()
 
-    # ----------------------------------------------------------------- acting
-    @torch.no_grad()
     def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """Collection actions (N, act_dim) in [−1, 1]: uniform during the warm-up, then π samples."""
-        x = torch.as_tensor(np.asarray(obs, np.float32)).reshape(-1, self.obs_dim)
-        if self.experience.warming_up:
-            a = uniform_actions(x.shape[0], self.act_dim, self.generator)
-        else:
-            a, _ = self.actor.sample(x, self.generator)
-        return a.numpy(), {}
+        return self.sac.explore(obs)
 
-    @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        """Evaluation actions for (obs_dim,) or (N, obs_dim); stochastic ones use torch's global RNG."""
-        x = torch.as_tensor(np.asarray(obs, np.float32))
-        single = x.ndim == 1
-        x = x.reshape(-1, self.obs_dim)
-        a = self.actor.deterministic(x) if deterministic else self.actor.sample(x)[0]
-        a = a.numpy()
-        return a[0] if single else a
+        return self.sac.act(obs, deterministic)
 
     # ----------------------------------------------------------------- update
     def update(self, rollout: Rollout) -> dict[str, float]:
-        self.episodes.add(rollout)
-        due = self.experience.add(rollout)
+        due = self.sac.ingest(rollout)
         stats = dict.fromkeys(("multiplier", "cost_estimate", "alpha", *STEP_KEYS), math.nan)
         stats["gradient_steps"] = float(due)
-        if self.experience.warming_up:
-            self.episodes.pop()  # random-action episodes say nothing about the policy's cost
+        if self.sac.experience.warming_up:
             return stats
-        finished = self.episodes.pop()
+        finished = self.sac.episodes.pop()
         if finished is not None:
             cost, length = finished
             self.multiplier.update(cost, self.config.cost_limit * length)
@@ -183,65 +138,26 @@ class SACLag:
         lam = self.multiplier.value
         rows = [self.gradient_step(lam) for _ in range(due)]
         stats.update(mean_stats(rows, STEP_KEYS))
-        stats.update(multiplier=lam, alpha=self.temperature.value)
+        stats.update(multiplier=lam, alpha=self.sac.temperature.value)
         return stats
 
     def gradient_step(self, lam: float) -> dict[str, float]:
-        c = self.config
-        b = self.experience.sample(c.batch_size, self.generator)
-        obs, actions, next_obs = b["obs"], b["actions"], b["next_obs"]
-        alpha = self.temperature.value
+        sac, c = self.sac, self.config
+        b = sac.sample()
+        obs, actions = b["obs"], b["actions"]
+        y, next_a = sac.reward_target(b)
         with torch.no_grad():
-            next_a, next_logp = self.actor.sample(next_obs, self.generator)
-            next_q = self.nets["q_target"](next_obs, next_a).min(0).values
-            y = soft_bellman_target(b["rewards"], b["terminated"], next_q, next_logp, c.gamma, alpha)
-            next_qc = self.nets["cost_q_target"](next_obs, next_a).max(0).values
+            next_qc = sac.target("cost_q")(b["next_obs"], next_a).max(0).values
             y_c = soft_bellman_target(b["costs"], b["terminated"], next_qc, torch.zeros_like(next_qc), c.gamma, 0.0)
-        row = {"value_loss": self.regress("q", obs, actions, y),
-               "cost_value_loss": self.regress("cost_q", obs, actions, y_c)}
-        self.experience.gradient_steps += 1
-        if self.experience.gradient_steps % c.policy_delay == 0:
-            row.update(self.actor_step(obs, alpha, lam))
-            polyak_update(self.nets["q_target"], self.q, c.tau)
-            polyak_update(self.nets["cost_q_target"], self.cost_q, c.tau)
-        return row
+        row = {"value_loss": sac.fit_ensemble("q", obs, actions, y),
+               "cost_value_loss": sac.fit_ensemble("cost_q", obs, actions, y_c)}
+        if sac.actor_due():
+            def penalty(a: torch.Tensor) -> torch.Tensor:
+                qc = self.cost_q(obs, a).max(0).values
+                row["cost_q_value"] = float(qc.detach().mean())
+                return lam * qc
 
-    def regress(self, name: str, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor) -> float:
-        """One Adam step of ensemble ``name`` on ½·MSE to ``target``; returns the loss per critic."""
-        net, opt = self.nets[name], self.optimizers[name]
-        pred = net(obs, actions)
-        loss = 0.5 * ((pred - target) ** 2).mean(-1).sum()
-        opt.zero_grad()
-        loss.backward()
-        if self.config.max_grad_norm > 0:
-            torch.nn.utils.clip_grad_norm_(net.parameters(), self.config.max_grad_norm)
-        opt.step()
-        return float(loss.detach()) / pred.shape[0]
-
-    def actor_step(self, obs: torch.Tensor, alpha: float, lam: float) -> dict[str, float]:
-        self.q.requires_grad_(False)
-        self.cost_q.requires_grad_(False)
-        a, logp = self.actor.sample(obs, self.generator)
-        q_pi = self.q(obs, a).min(0).values
-        qc_pi = self.cost_q(obs, a).max(0).values
-        bracket = (alpha * logp - q_pi + lam * qc_pi).mean()
-        bc = self.imitation_term()
-        if bc is not None:
-            bracket = bracket - bc
-        loss = bracket / (1.0 + lam)
-        opt = self.optimizers["policy"]
-        opt.zero_grad()
-        loss.backward()
-        if self.config.max_grad_norm > 0:
-            torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.config.max_grad_norm)
-        opt.step()
-        self.q.requires_grad_(True)
-        self.cost_q.requires_grad_(True)
-        self.temperature.update(logp)
-        row = {"actor_loss": float(loss.detach()), "entropy": float(-logp.detach().mean()),
-               "q_value": float(q_pi.detach().mean()), "cost_q_value": float(qc_pi.detach().mean())}
-        if bc is not None:
-            row["bc_term"] = float(bc.detach())
+            row.update(sac.actor_step(obs, penalty, 1.0 / (1.0 + lam), self.imitation_term))
         return row
 
     def imitation_term(self) -> torch.Tensor | None:
@@ -251,22 +167,8 @@ class SACLag:
     # ----------------------------------------------------------- persistence
     def state_dict(self) -> dict:
         """Everything a resumed run needs (tensors and numbers only), deep-copied."""
-        return {"nets": {k: {n: t.clone() for n, t in m.state_dict().items()} for k, m in self.nets.items()},
-                "optimizers": {k: copy.deepcopy(o.state_dict()) for k, o in self.optimizers.items()},
-                "temperature": self.temperature.state_dict(), "multiplier": self.multiplier.state_dict(),
-                "experience": self.experience.state_dict(), "episodes": self.episodes.state_dict(),
-                "generator": self.generator.get_state()}
+        return {"sac": self.sac.state_dict(), "multiplier": copy.deepcopy(self.multiplier.state_dict())}
 
     def load_state_dict(self, state: dict) -> None:
-        missing = set(self.nets) - set(state["nets"])
-        if missing:
-            raise KeyError(f"state has no entry for {sorted(missing)}")
-        for k, m in self.nets.items():
-            m.load_state_dict(state["nets"][k])
-        for k, o in self.optimizers.items():
-            o.load_state_dict(state["optimizers"][k])
-        self.temperature.load_state_dict(state["temperature"])
+        self.sac.load_state_dict(state["sac"])
         self.multiplier.load_state_dict(state["multiplier"])
-        self.experience.load_state_dict(state["experience"])
-        self.episodes.load_state_dict(state["episodes"])
-        self.generator.set_state(state["generator"])

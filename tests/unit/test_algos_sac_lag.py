@@ -116,15 +116,17 @@ def test_actor_loss_is_the_lagrangian_divided_by_one_plus_lambda():
     torch.manual_seed(0)
     algo = make(warmup_steps=0, policy_delay=1)
     run(algo, 1)
+    sac = algo.sac
     obs = torch.randn(32, 2)
-    lam, alpha = 3.0, algo.temperature.value
-    state = algo.generator.get_state()
-    a, logp = algo.actor.sample(obs, algo.generator)
+    lam, alpha = 3.0, sac.temperature.value
+    state = sac.generator.get_state()
+    a, logp = sac.actor.sample(obs, sac.generator)
     with torch.no_grad():
-        expected = (alpha * logp - algo.q(obs, a).min(0).values + lam * algo.cost_q(obs, a)[0]).mean() / (1 + lam)
-    algo.generator.set_state(state)
-    row = algo.actor_step(obs, alpha, lam)
+        expected = (alpha * logp - sac.q(obs, a).min(0).values + lam * algo.cost_q(obs, a)[0]).mean() / (1 + lam)
+    sac.generator.set_state(state)
+    row = sac.actor_step(obs, lambda act: lam * algo.cost_q(obs, act)[0], 1.0 / (1.0 + lam))
     assert row["actor_loss"] == pytest.approx(float(expected), rel=1e-6)
+    assert sac.temperature.value != alpha  # the temperature stepped too
 
 
 def test_seeded_runs_are_identical():
