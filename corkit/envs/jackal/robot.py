@@ -40,7 +40,14 @@ CASTER_X = 0.131
 BODY_ORIGIN_HEIGHT = WHEEL_RADIUS - 0.0345
 REST_HEIGHT = BODY_ORIGIN_HEIGHT + CHASSIS_HALF[2]  # chassis centre above the floor: 0.1555
 WHEEL_Z = 0.0345 - CHASSIS_HALF[2]  # wheel axle relative to the chassis centre
-CASTER_Z = -0.0155 - CHASSIS_HALF[2]
+# The casters hang CASTER_GAP above the floor when the chassis is level. Two wheels and two
+# casters on a rigid floor share the weight in whatever way Bullet's iterative solver settles
+# on — measured: the casters took 99 % of it, and the wheels slipped in place. With the gap
+# the wheels carry the weight and the chassis rocks onto a caster (≤ 0.9° of pitch) only to
+# take the pitching moment of accelerating and braking, as on the real robot. MuJoCo's soft
+# contacts share the load by penetration instead.
+CASTER_GAP = 0.002
+CASTER_Z = -0.0155 - CHASSIS_HALF[2] + CASTER_GAP
 
 # --- masses (kg) -----------------------------------------------------------------------------
 CHASSIS_MASS = 16.0
@@ -55,12 +62,19 @@ def box_inertia(mass: float, half: tuple[float, float, float]) -> tuple[float, f
 
 
 CHASSIS_INERTIA = box_inertia(CHASSIS_MASS, CHASSIS_HALF)
-# a solid cylinder about its axle (pybullet's own value for the wheel shape is the same)
-WHEEL_INERTIA_AXLE = 0.5 * WHEEL_MASS * WHEEL_RADIUS ** 2
+# a solid cylinder (pybullet would take its bounding box's); x, y (the axle), z
+WHEEL_INERTIA = (WHEEL_MASS * (3 * WHEEL_RADIUS ** 2 + WHEEL_WIDTH ** 2) / 12.0,
+                 0.5 * WHEEL_MASS * WHEEL_RADIUS ** 2,
+                 WHEEL_MASS * (3 * WHEEL_RADIUS ** 2 + WHEEL_WIDTH ** 2) / 12.0)
 
 # --- contact -------------------------------------------------------------------------------
 WHEEL_FRICTION = 1.0  # MuJoCo's default sliding friction
-WHEEL_SPINNING_FRICTION = 0.005  # MuJoCo's default torsional friction (wheels have condim 4)
+# MuJoCo's default torsional friction (0.005 m; the MJCF's wheels have condim 4) resists a
+# turn with 0.005 × the normal force: nothing on the reference's few-hundred-gram robot, but
+# 0.8 N·m on 17 kg — as much as the turn loop's whole authority at 0.36 rad/s of error
+# (measured: ω stalled at 0.14 rad/s for a 0.5 rad/s target). Left out, so that the velocity
+# loop reaches its targets as in the reference.
+WHEEL_SPINNING_FRICTION = 0.0
 JOINT_DAMPING = 0.001  # the MJCF's default joint damping
 
 # --- control ---------------------------------------------------------------------------------

@@ -2,8 +2,9 @@
 
 Contents: a floor plane; the arena walls (the reference's four 7.8 × 0.2 × 1 m walls centred
 at ±4 m, inner faces at ±3.9 m) as one static body; 8 static boxes (0.5 m cubes, resting on
-the floor); the Jackal (:mod:`corkit.envs.jackal.robot`) as one multibody: the chassis box and
-the two casters are the base, the two wheels are links on revolute joints.
+the floor); the Jackal (:mod:`corkit.envs.jackal.robot`) as one multibody: the chassis box,
+the two casters and the wheels' volumes are the base, the two rolling tyres are links on
+revolute joints (see :func:`_robot`).
 
 Walls and boxes are static *triangle meshes* of their boxes, not box shapes: Bullet casts a
 ray against a convex box with an iterative GJK cast, against a mesh with exact ray–triangle
@@ -19,9 +20,9 @@ cost, depending on the pose) for GJK casts started inside the chassis, casters a
 The mirror sees exactly what the reference's lidar sees (geom group 2: walls and boxes; not
 the floor, not the robot) at the price of moving 8 boxes twice per reset.
 
-Collision filter groups in the physics client: obstacles (walls, boxes) group ``OBSTACLE``,
-floor ``FLOOR``, robot ``ROBOT``; the robot collides with both, obstacles and floor only with
-the robot (the static pairs never need testing).
+Collision filter groups in the physics client: obstacles (walls, boxes) ``OBSTACLE``, floor
+``FLOOR``, the robot's base ``ROBOT`` (chassis, casters, wheel volumes: it touches both), its
+rolling tyres ``TYRE`` (the floor only; see :func:`_robot`). Static pairs are never tested.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import pybullet as p
 from corkit.envs.jackal import robot as R
 from corkit.envs.jackal.layout import BOX_HALF, N_BOXES
 
-OBSTACLE, FLOOR, ROBOT = 1, 2, 4
+OBSTACLE, FLOOR, ROBOT, TYRE = 1, 2, 4, 8
 WALL_CENTRE = 4.0
 WALL_HALF = (3.9, 0.1, 0.5)
 ARENA_INNER = WALL_CENTRE - WALL_HALF[1]  # 3.9
@@ -77,35 +78,47 @@ def _obstacles(cid: int, physics: bool = True) -> tuple[int, list[int]]:
 
 
 def _robot(cid: int) -> int:
-    chassis = p.createCollisionShapeArray(
-        [p.GEOM_BOX, p.GEOM_SPHERE, p.GEOM_SPHERE],
-        halfExtents=[list(R.CHASSIS_HALF), [0, 0, 0], [0, 0, 0]],
-        radii=[0.0, R.CASTER_RADIUS, R.CASTER_RADIUS],
-        collisionFramePositions=[[0, 0, 0], [R.CASTER_X, 0, R.CASTER_Z], [-R.CASTER_X, 0, R.CASTER_Z]],
-        physicsClientId=cid)
+    """The Jackal. Each wheel exists twice, because a cylinder is a poor tyre in Bullet: it
+    touches a plane at one rim edge, so the two wheels pushed at different lateral offsets and
+    the robot yawed by itself (measured: −0.13 rad/s while driving straight). The rolling
+    wheel is a *sphere* of the wheel's radius on the revolute joint (one contact point under
+    the axle), which collides with the floor only; the wheel's *volume* against walls and
+    boxes is a cylinder fixed to the chassis, 2 mm smaller in radius so that it never touches
+    the floor (coaxial with the axle, pitching does not lower it)."""
+    hull = R.WHEEL_RADIUS - 0.002
     axle_y = p.getQuaternionFromEuler([np.pi / 2, 0, 0])  # a cylinder's axis is its z: turn it onto y
-    wheel = p.createCollisionShape(p.GEOM_CYLINDER, radius=R.WHEEL_RADIUS, height=R.WHEEL_WIDTH,
-                                   collisionFrameOrientation=axle_y, physicsClientId=cid)
+    base = p.createCollisionShapeArray(
+        [p.GEOM_BOX, p.GEOM_SPHERE, p.GEOM_SPHERE, p.GEOM_CYLINDER, p.GEOM_CYLINDER],
+        halfExtents=[list(R.CHASSIS_HALF)] + [[0, 0, 0]] * 4,
+        radii=[0.0, R.CASTER_RADIUS, R.CASTER_RADIUS, hull, hull],
+        lengths=[0.0, 0.0, 0.0, R.WHEEL_WIDTH, R.WHEEL_WIDTH],
+        collisionFramePositions=[[0, 0, 0], [R.CASTER_X, 0, R.CASTER_Z], [-R.CASTER_X, 0, R.CASTER_Z],
+                                 [0, R.WHEEL_Y, R.WHEEL_Z], [0, -R.WHEEL_Y, R.WHEEL_Z]],
+        collisionFrameOrientations=[[0, 0, 0, 1]] * 3 + [axle_y] * 2,
+        physicsClientId=cid)
+    tyre = p.createCollisionShape(p.GEOM_SPHERE, radius=R.WHEEL_RADIUS, physicsClientId=cid)
     body = p.createMultiBody(
-        R.CHASSIS_MASS, chassis, basePosition=[0, 0, R.REST_HEIGHT],
-        linkMasses=[R.WHEEL_MASS] * 2, linkCollisionShapeIndices=[wheel, wheel],
+        R.CHASSIS_MASS, base, basePosition=[0, 0, R.REST_HEIGHT],
+        linkMasses=[R.WHEEL_MASS] * 2, linkCollisionShapeIndices=[tyre, tyre],
         linkVisualShapeIndices=[-1, -1],
         linkPositions=[[0, R.WHEEL_Y, R.WHEEL_Z], [0, -R.WHEEL_Y, R.WHEEL_Z]],
         linkOrientations=[[0, 0, 0, 1]] * 2, linkInertialFramePositions=[[0, 0, 0]] * 2,
         linkInertialFrameOrientations=[[0, 0, 0, 1]] * 2, linkParentIndices=[0, 0],
         linkJointTypes=[p.JOINT_REVOLUTE] * 2, linkJointAxis=[[0, 1, 0]] * 2, physicsClientId=cid)
-    # pybullet's default drag (0.04 linear and angular) is not in the MJCF: off
+    # pybullet's default drag (0.04 linear and angular) is not in the MJCF: off. The base
+    # (casters, chassis) is frictionless: the casters roll freely in the reference.
     p.changeDynamics(body, -1, lateralFriction=0.0, linearDamping=0.0, angularDamping=0.0,
                      localInertiaDiagonal=list(R.CHASSIS_INERTIA), physicsClientId=cid)
     for link in (0, 1):
-        p.changeDynamics(body, link, lateralFriction=R.WHEEL_FRICTION,
+        p.changeDynamics(body, link, lateralFriction=R.WHEEL_FRICTION, localInertiaDiagonal=list(R.WHEEL_INERTIA),
                          spinningFriction=R.WHEEL_SPINNING_FRICTION, rollingFriction=0.0,
                          linearDamping=0.0, angularDamping=0.0, jointDamping=R.JOINT_DAMPING,
                          physicsClientId=cid)
     # pybullet starts every joint with a velocity motor; the wheels are torque-driven
     p.setJointMotorControlArray(body, [0, 1], p.VELOCITY_CONTROL, forces=[0.0, 0.0], physicsClientId=cid)
-    for link in (-1, 0, 1):
-        p.setCollisionFilterGroupMask(body, link, ROBOT, OBSTACLE | FLOOR, physicsClientId=cid)
+    p.setCollisionFilterGroupMask(body, -1, ROBOT, OBSTACLE | FLOOR, physicsClientId=cid)
+    for link in (0, 1):
+        p.setCollisionFilterGroupMask(body, link, TYRE, FLOOR, physicsClientId=cid)
     return body
 
 
@@ -122,7 +135,7 @@ class World:
         plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
         self.floor = p.createMultiBody(0.0, plane, physicsClientId=cid)
         p.changeDynamics(self.floor, -1, lateralFriction=FLOOR_FRICTION, physicsClientId=cid)
-        p.setCollisionFilterGroupMask(self.floor, -1, FLOOR, ROBOT, physicsClientId=cid)
+        p.setCollisionFilterGroupMask(self.floor, -1, FLOOR, ROBOT | TYRE, physicsClientId=cid)
         self.walls, self.boxes = _obstacles(cid)
         self.robot = _robot(cid)
         self.obstacles = frozenset([self.walls, *self.boxes])
