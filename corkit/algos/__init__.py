@@ -17,6 +17,8 @@ _ALGORITHMS = {
     "trc": "corkit.algos.trc:TRC",
     "cpo": "corkit.algos.cpo:CPO",
     "ppo-lag": "corkit.algos.ppo_lag:PPOLag",
+    "sdac": "corkit.algos.sdac:SDAC",
+    "offtrc": "corkit.algos.offtrc:OffTRC",
     "sac-lag": "corkit.algos.sac_lag:SACLag",
 }
 

@@ -1,0 +1,176 @@
+"""SDAC — Safe Distributional Actor-Critic (Kim, Lee & Oh, NeurIPS 2023), the paper's base learner.
+
+Per update (every ``n_steps`` collected steps, after ``warmup_steps`` of random actions):
+
+1. **Batch.** Per env the newest n_steps/N transitions and one random contiguous window,
+   batch_size (10,000) in all, from the per-env replay.
+2. **Targets** (no gradients). For every segment, ρ_t = min(π(u_t|s_t)/μ(u_t|s_t), c̄) with the
+   current policy π and the stored behaviour log-probability; next-state quantiles of both
+   critics at a′ ~ π(s′) (K·M = 50 values, sorted); the distributional TD(λ) target projected
+   to N = 50 quantiles (:func:`corkit.algos.distributional.distributional_lambda_targets`),
+   for the reward and the cost critic in one batched backward pass.
+3. **Critics.** ``value_epochs`` (20) full-batch Adam steps of each quantile critic
+   (2 × 25 quantiles over (s, a), no target networks) on the pinball loss.
+4. **Policy.** A tanh-Gaussian, moved by one closed-form trust-region step with a fixed
+   reparameterisation noise ε (drawn once per update, kept through the line search):
+
+       objective = [mean Q_r(s, tanh(μ + εσ)) + α·H − γ·mean Q_r(s, tanh(μ_old + εσ_old))]/(1 − γ)
+                   (+ w·mean log π(a_D|s_D) with demonstrations)
+       cost      = [CVaR(π) − γ·CVaR(π_old)]/(1 − γ),   CVaR = m + σ_unit·sqrt(E[Z²] − m²)
+
+   where the moments m, E[Z²] pool the cost critics' quantiles over states, critics and
+   quantiles at the reparameterised action, σ_unit = φ(Φ⁻¹(α))/α (0 at the paper's α = 1, when
+   the surrogate is the mean), H = −mean log π(tanh u|s) at u = μ + εσ. Both surrogates equal
+   the π_old values at θ_old, so the constraint is cost ≤ d/(1 − γ) and its slack
+   c = CVaR(π_old) − d/(1 − γ). The line search accepts KL ≤ ``kl_tolerance``·max_kl (1.5).
+
+The reward expectation over quantiles is their mean. Differences from the reference: an
+episode end weighs its one-step target as a segment end does (see
+:mod:`corkit.algos.distributional`); the line search gives up after ``max_backtracks``
+(15) trials instead of looping until it accepts; adaptive entropy is not implemented
+(``entropy_coef`` is a fixed α, 0 as on Safety Gym).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from corkit.algos.distributional import (QuantileCritics, distributional_lambda_targets, quantile_loss,
+                                         truncated_ratios)
+from corkit.algos.nets import gaussian_kl
+from corkit.algos.squashed import SquashedTrustRegion, SquashedTrustRegionConfig, require, tanh_log_prob
+from corkit.algos.trc import sigma_unit
+
+_EPS = 1e-8
+
+
+def cvar_surrogate(quantiles: torch.Tensor, sigma: float) -> torch.Tensor:
+    """m + σ_unit·sqrt(E[Z²] − m²) with moments pooled over every value of ``quantiles``."""
+    m = quantiles.mean()
+    if sigma == 0.0:
+        return m
+    return m + sigma * torch.sqrt(torch.clamp((quantiles**2).mean() - m**2, min=_EPS))
+
+
+@dataclass
+class SDACConfig(SquashedTrustRegionConfig):
+    warmup_steps: int = 10_000
+    n_critics: int = 2
+    n_quantiles: int = 25
+    n_target_quantiles: int = 50
+    trace_clip: float = 100.0       # c̄ of ρ = min(π/μ, c̄)
+    kl_tolerance: float = 1.5       # line search accepts KL ≤ kl_tolerance · max_kl
+    entropy_coef: float = 0.0       # α of the entropy bonus (fixed)
+    risk: float = 1.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("n_critics", "n_quantiles", "n_target_quantiles"):
+            require(getattr(self, name) >= 1, f"{name} must be at least 1 (got {getattr(self, name)})")
+        require(math.isfinite(self.trace_clip) and self.trace_clip > 0,
+                f"trace_clip must be a finite number > 0 (got {self.trace_clip})")
+        require(math.isfinite(self.kl_tolerance) and self.kl_tolerance >= 1.0,
+                f"kl_tolerance must be ≥ 1 (got {self.kl_tolerance})")
+        require(math.isfinite(self.entropy_coef) and self.entropy_coef >= 0,
+                f"entropy_coef must be a finite number ≥ 0 (got {self.entropy_coef})")
+
+
+class SDAC(SquashedTrustRegion):
+    name = "sdac"
+    Config = SDACConfig
+    STATS = ("kl", "entropy", "multiplier", "value_loss", "cost_value_loss", "cost_estimate", "case",
+             "line_search_beta", "cost_surrogate", "cost_std_estimate", "objective", "step_accepted",
+             "bc_log_likelihood", "targets_s", "critics_s", "policy_s")
+
+    def __init__(self, obs_dim: int, act_dim: int, config: SDACConfig):
+        super().__init__(obs_dim, act_dim, config)
+        c = config
+        self.sigma_unit = sigma_unit(c.risk)
+
+        def critics() -> QuantileCritics:
+            return QuantileCritics(obs_dim, act_dim, c.hidden_sizes, c.activation, c.n_critics, c.n_quantiles,
+                                   c.init_std)
+
+        self.reward_critic = self.add_net("reward_critic", critics(), c.critic_lr)
+        self.cost_critic = self.add_net("cost_critic", critics(), c.critic_lr)
+
+    # ----------------------------------------------------------------- targets
+    @torch.no_grad()
+    def targets(self) -> dict[str, torch.Tensor]:
+        """The batch, flat: normalised obs, actions, and reward/cost target quantiles (B, N)."""
+        c = self.config
+        out: dict[str, list[torch.Tensor]] = {"obs": [], "actions": [], "reward_targets": [], "cost_targets": []}
+        for seg in self.draw_segments():
+            n, length = seg["rewards"].shape
+            flat = lambda x: x.reshape(n * length, *x.shape[2:])  # noqa: E731
+            obs, next_obs = flat(seg["obs"]), flat(seg["next_obs"])
+            rho = truncated_ratios(tanh_log_prob(*self.policy(obs), flat(seg["u"])), flat(seg["logp"]),
+                                   c.trace_clip).reshape(n, length)
+            next_actions = torch.tanh(self.policy.behaviour(next_obs, self.generator)["u"])
+            z_next = torch.cat([critic(next_obs, next_actions).reshape(n, length, -1).sort(dim=-1).values
+                                for critic in (self.reward_critic, self.cost_critic)])
+            both = lambda x: torch.cat([x, x])  # noqa: E731  reward rows, then cost rows
+            targets = distributional_lambda_targets(
+                torch.cat([seg["rewards"], seg["costs"]]), z_next, both(seg["terminated"]), both(seg["dones"]),
+                both(rho), c.gamma, c.td_lambda, c.n_target_quantiles)
+            out["obs"].append(obs)
+            out["actions"].append(flat(seg["actions"]))
+            out["reward_targets"].append(flat(targets[:n]))
+            out["cost_targets"].append(flat(targets[n:]))
+        return {k: torch.cat(v) for k, v in out.items()}
+
+    # ----------------------------------------------------------------- update
+    def learn(self) -> dict[str, float]:
+        c = self.config
+        t0 = self.clock()
+        batch = self.targets()
+        t1 = self.clock()
+        obs, actions = batch["obs"], batch["actions"]
+        value_loss = self.fit("reward_critic",
+                              lambda: quantile_loss(self.reward_critic(obs, actions), batch["reward_targets"]))
+        cost_value_loss = self.fit("cost_critic",
+                                   lambda: quantile_loss(self.cost_critic(obs, actions), batch["cost_targets"]))
+        t2 = self.clock()
+        stats = self.improve_policy(obs)
+        t3 = self.clock()
+        stats.update(value_loss=value_loss, cost_value_loss=cost_value_loss, targets_s=t1 - t0, critics_s=t2 - t1,
+                     policy_s=t3 - t2)
+        return stats
+
+    def improve_policy(self, obs: torch.Tensor) -> dict[str, float]:
+        c = self.config
+        gamma = c.gamma
+        with torch.no_grad():
+            old_mean, old_log_std = self.policy(obs)
+            eps = torch.randn(old_mean.shape, generator=self.generator)
+            old_actions = torch.tanh(old_mean + eps * old_log_std.exp())
+            old_reward = self.reward_critic(obs, old_actions).mean()
+            old_cost_z = self.cost_critic(obs, old_actions)
+            old_cost = cvar_surrogate(old_cost_z, self.sigma_unit)
+        imitation = self.imitation_term()
+        old_std = old_log_std.exp()
+
+        def surrogates(with_entropy: bool = False):
+            mean, log_std = self.policy(obs)
+            u = mean + eps * log_std.exp()
+            a = torch.tanh(u)
+            entropy = -tanh_log_prob(mean, log_std, u).mean()
+            objective = (self.reward_critic(obs, a).mean() + c.entropy_coef * entropy - gamma * old_reward) / (1 - gamma)
+            if imitation is not None:
+                objective = objective + imitation()
+            cost = (cvar_surrogate(self.cost_critic(obs, a), self.sigma_unit) - gamma * old_cost) / (1 - gamma)
+            kl = gaussian_kl(old_mean, old_std, mean, log_std.exp())
+            return (objective, cost, kl, entropy) if with_entropy else (objective, cost, kl)
+
+        stats = self.policy_step(surrogates, c.max_kl, c.kl_tolerance * c.max_kl)
+        with torch.no_grad():
+            entropy = float(surrogates(with_entropy=True)[3])
+            bc = float(imitation()) / self.demos.weight if imitation is not None else math.nan
+        m = float(old_cost_z.mean())
+        stats.update(entropy=entropy, cost_estimate=m,
+                     cost_std_estimate=math.sqrt(max(float((old_cost_z**2).mean()) - m * m, 0.0)),
+                     bc_log_likelihood=bc)
+        return stats

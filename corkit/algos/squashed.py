@@ -1,0 +1,364 @@
+"""The tanh-Gaussian policy of the off-policy trust-region family, and what SDAC and OffTRC
+share around it.
+
+**Policy.** u ~ N(mean(s), std(s)), a = tanh(u) ∈ (−1, 1)^n; one MLP outputs mean and
+log-std (clamped to [−4, 2] as in the reference code), every weight and bias initialised
+N(0, 0.01) and the log-std biases around ``log_std_init``, so the first policy is
+N(0, e^{2·log_std_init}) in u whatever the state. The log-density of an action carries the
+Jacobian of tanh: log π(a|s) = log N(u; mean, std) − Σ log(1 − tanh² u)
+(:func:`corkit.algos.imitation.squash_log_det`). Because tanh is invertible, ratios π/μ of
+two such policies at the same u, and their KL divergence, equal those of the Gaussians in u:
+the trust region is measured by the closed-form Gaussian KL (:func:`corkit.algos.nets.gaussian_kl`).
+
+**The step** (:func:`closed_form_step`): gradients of a scalar objective and cost surrogate,
+H⁻¹g and H⁻¹b by conjugate gradient on the KL's Fisher-vector products, the closed-form dual
+of :mod:`corkit.algos.trust_region`, and a backtracking line search that accepts the first
+fraction whose KL ≤ ``accept_kl``, whose objective did not fall (in the cases where the reward
+step is taken) and whose cost surrogate rose by at most max(limit − cost, 0).
+
+**The shared algorithm** (:class:`SquashedTrustRegion`): warm-up with random tanh(N(0, 1))
+actions, a per-env :class:`~corkit.algos.replay.SegmentReplay` (created on the first update,
+when the number of envs is known: ``replay_size // num_envs`` per env), segment draws of
+"latest ``n_steps/N`` + one random window" per env, the optional imitation term, critic
+fitting with NaN checks, and persistence of networks, optimisers, counters, the replay and
+the algorithm's own random generator (seeded from torch's global generator at construction,
+so a seeded trainer gives identical runs). SDAC and OffTRC subclass it once and write
+:meth:`SquashedTrustRegion.learn`.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from corkit.algos import trust_region as tr
+from corkit.algos.buffers import Rollout
+from corkit.algos.imitation import Demonstrations, log_likelihood, squash_log_det
+from corkit.algos.nets import ObsNormalizer, mlp
+from corkit.algos.replay import SegmentReplay
+from corkit.errors import CorkitError
+
+LOG_STD_MIN, LOG_STD_MAX = -4.0, 2.0
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+# ----------------------------------------------------------------------------- policy
+def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """log N(u; mean, e^log_std) summed over the last axis."""
+    return (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - _HALF_LOG_2PI).sum(-1)
+
+
+def tanh_log_prob(mean: torch.Tensor, log_std: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """log π(tanh u | s) of the squashed policy, per sample."""
+    return gaussian_log_prob(mean, log_std, u) - squash_log_det(u)
+
+
+def random_behaviour(n: int, act_dim: int, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+    """Warm-up actions: u ~ N(0, 1), with their exact log-probability under tanh(N(0, 1))."""
+    u = torch.randn(n, act_dim, generator=generator)
+    mean, log_std = torch.zeros_like(u), torch.zeros_like(u)
+    return {"u": u, "logp": tanh_log_prob(mean, log_std, u), "mean": mean, "log_std": log_std}
+
+
+class TanhGaussianPolicy(nn.Module):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (512, 512), activation: str = "relu",
+                 log_std_init: float = 0.0, init_std: float = 0.01):
+        super().__init__()
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.net = mlp(obs_dim, hidden, 2 * act_dim, activation)  # [mean | log_std]
+        for p in self.net.parameters():
+            nn.init.normal_(p, 0.0, init_std)
+        with torch.no_grad():
+            self.net[-1].bias[act_dim:] += float(log_std_init)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pre-tanh (mean, log_std), each (N, act_dim)."""
+        mean, log_std = self.net(obs).chunk(2, dim=-1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def behaviour(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        """A sample u with log π(tanh u|s) and the Gaussian it came from."""
+        mean, log_std = self(obs)
+        u = mean + log_std.exp() * torch.randn(mean.shape, generator=generator)
+        return {"u": u, "logp": tanh_log_prob(mean, log_std, u), "mean": mean, "log_std": log_std}
+
+
+# ----------------------------------------------------------------------------- the step
+def closed_form_step(params: Sequence[nn.Parameter],
+                     surrogates: Callable[[], tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
+                     limit: float, max_kl: float, accept_kl: float, cg_iters: int = 10, cg_damping: float = 0.01,
+                     line_decay: float = 0.8, max_backtracks: int = 15) -> dict[str, float]:
+    """One constrained trust-region step of ``params``.
+
+    ``surrogates()`` evaluates (objective, cost surrogate, KL(π_old ‖ π)) at the current
+    parameters, differentiably; the objective is maximised subject to cost ≤ ``limit`` and
+    KL ≤ ``max_kl`` (linearised), then the line search accepts KL ≤ ``accept_kl``.
+    """
+    objective, cost, kl = surrogates()
+    g = tr.flat_grad(objective, params, retain_graph=True)
+    b = tr.flat_grad(cost, params, retain_graph=True)
+    fvp = tr.fisher_vector_product(kl, params, cg_damping)
+    x_g = tr.conjugate_gradient(fvp, g, cg_iters)
+    c_value = float(cost.detach()) - limit
+    if float(torch.dot(b, b)) <= 1e-8 and c_value < 0:  # no usable cost gradient while feasible
+        x_b, r, s = torch.zeros_like(b), 0.0, 0.0
+    else:
+        x_b = tr.conjugate_gradient(fvp, b, cg_iters)
+        r, s = float(torch.dot(g, x_b)), float(torch.dot(b, x_b))
+    step, sol = tr.constrained_step(x_g, x_b, float(torch.dot(g, x_g)), r, s, c_value, max_kl)
+    objective0, cost0 = float(objective.detach()), float(cost.detach())
+    start = tr.flat_params(params)
+
+    def accept() -> bool:
+        with torch.no_grad():
+            obj, cst, kl_new = surrogates()
+        if not float(kl_new) <= accept_kl:  # also rejects NaN
+            return False
+        if sol.case >= tr.FEASIBLE_ACTIVE and not float(obj) >= objective0:
+            return False
+        return float(cst) - cost0 <= max(-c_value, 0.0)
+
+    accepted, beta = tr.line_search(params, start, step, accept, line_decay, max_backtracks)
+    with torch.no_grad():
+        _, _, kl_final = surrogates()
+    return {"kl": float(kl_final), "case": float(sol.case), "multiplier": float(sol.nu),
+            "line_search_beta": beta, "step_accepted": float(accepted), "objective": objective0,
+            "cost_surrogate": cost0}
+
+
+# ----------------------------------------------------------------------------- config
+def require(ok: bool, message: str) -> None:
+    if not ok:
+        raise CorkitError(message)
+
+
+@dataclass
+class SquashedTrustRegionConfig:
+    n_steps: int = 1000             # env steps between updates, summed over the envs
+    batch_size: int = 10_000        # transitions per update: per env n_steps/N latest + one window
+    replay_size: int = 100_000      # transitions kept, summed over the envs
+    warmup_steps: int = 0           # first env steps with random tanh(N(0, 1)) actions, no training
+    hidden_sizes: tuple[int, ...] = (512, 512)
+    activation: str = "relu"
+    log_std_init: float = 0.0
+    init_std: float = 0.01          # N(0, init_std) initial weights (reference)
+    gamma: float = 0.99
+    td_lambda: float = 0.97         # λ of the off-policy λ-targets
+    critic_lr: float = 3e-4
+    value_epochs: int = 20          # full-batch critic steps per update
+    max_grad_norm: float = 1.0      # critic gradient clipping; 0 = none
+    max_kl: float = 0.001
+    cg_iters: int = 10
+    cg_damping: float = 0.01
+    line_decay: float = 0.8
+    max_backtracks: int = 15
+    risk: float = 1.0               # CVaR level α ∈ (0, 1]; 1 = the mean
+    cost_limit: float = 0.025       # per-step d; the constraint is on d / (1 − γ)
+    normalize_obs: bool = False
+    bc_batch_size: int = 1000       # demonstration pairs per update for the imitation term
+
+    @property
+    def limit(self) -> float:
+        return self.cost_limit / (1.0 - self.gamma)
+
+    def __post_init__(self) -> None:
+        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)  # TOML gives a list
+        for name in ("n_steps", "batch_size", "replay_size", "value_epochs", "cg_iters", "max_backtracks",
+                     "bc_batch_size"):
+            require(int(getattr(self, name)) >= 1, f"{name} must be at least 1 (got {getattr(self, name)})")
+        require(self.warmup_steps >= 0, f"warmup_steps must be ≥ 0 (got {self.warmup_steps})")
+        require(self.batch_size >= self.n_steps, f"batch_size ({self.batch_size}) must be ≥ n_steps ({self.n_steps}): "
+                f"each batch holds the newest n_steps transitions")
+        require(self.replay_size >= self.batch_size,
+                f"replay_size ({self.replay_size}) must be ≥ batch_size ({self.batch_size})")
+        require(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
+                f"hidden_sizes must be positive layer widths, e.g. [512, 512] (got {list(self.hidden_sizes)})")
+        require(self.activation in ("relu", "tanh", "elu"),
+                f"activation must be relu, tanh or elu (got '{self.activation}')")
+        require(LOG_STD_MIN <= self.log_std_init <= LOG_STD_MAX,
+                f"log_std_init must lie in [{LOG_STD_MIN}, {LOG_STD_MAX}] (got {self.log_std_init})")
+        require(0.0 < self.gamma < 1.0, f"gamma must lie in (0, 1) (got {self.gamma})")
+        require(0.0 <= self.td_lambda <= 1.0, f"td_lambda must lie in [0, 1] (got {self.td_lambda})")
+        for name in ("init_std", "critic_lr", "max_kl", "cg_damping"):
+            v = getattr(self, name)
+            require(math.isfinite(v) and v > 0, f"{name} must be a finite number > 0 (got {v})")
+        require(self.max_grad_norm >= 0, f"max_grad_norm must be ≥ 0 (got {self.max_grad_norm})")
+        require(0.0 < self.line_decay < 1.0, f"line_decay must lie in (0, 1) (got {self.line_decay})")
+        require(0.0 < self.risk <= 1.0, f"risk (the CVaR level α) must lie in (0, 1] (got {self.risk})")
+        require(math.isfinite(self.cost_limit) and self.cost_limit >= 0,
+                f"cost_limit must be a finite number ≥ 0 (got {self.cost_limit})")
+
+
+# ----------------------------------------------------------------------------- algorithm
+class SquashedTrustRegion:
+    """Base of SDAC and OffTRC; subclasses set ``name``, ``Config``, ``EXTRAS``, ``STATS`` and
+    write :meth:`learn`."""
+
+    name = "squashed-trust-region"
+    Config = SquashedTrustRegionConfig
+    EXTRAS: dict[str, tuple[int, ...]] = {"u": (-1,), "logp": ()}  # stored per step (-1: act_dim)
+    STATS: tuple[str, ...] = ()                                     # keys learn() returns
+
+    def __init__(self, obs_dim: int, act_dim: int, config: SquashedTrustRegionConfig):
+        self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), config
+        c = config
+        self.policy = TanhGaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init, c.init_std)
+        self.normalizer = ObsNormalizer(obs_dim, enabled=c.normalize_obs)
+        self.nets: dict[str, nn.Module] = {"policy": self.policy, "normalizer": self.normalizer}
+        self.optimizers: dict[str, torch.optim.Optimizer] = {}
+        # One generator for everything the algorithm draws, seeded from the global one.
+        self.generator = torch.Generator().manual_seed(int(torch.randint(0, 2**62, ()).item()))
+        self.replay: SegmentReplay | None = None
+        self.steps_seen = 0  # env steps received through update()
+        self.updates = 0     # updates that trained (after warm-up)
+        self.demos: Demonstrations | None = None
+
+    def add_net(self, name: str, net: nn.Module, lr: float | None = None) -> nn.Module:
+        self.nets[name] = net
+        if lr is not None:
+            self.optimizers[name] = torch.optim.Adam(net.parameters(), lr=lr)
+        return net
+
+    # ----------------------------------------------------------------- acting
+    def _obs(self, obs: np.ndarray) -> tuple[torch.Tensor, bool]:
+        x = torch.as_tensor(np.asarray(obs, np.float32))
+        return self.normalizer(x.reshape(-1, self.obs_dim)), x.ndim == 1
+
+    @torch.no_grad()
+    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Actions in [−1, 1] for the N envs' raw observations, and the per-env extras the
+        replay keeps (``u``, ``logp`` …); random during the first ``warmup_steps``."""
+        x, _ = self._obs(obs)
+        if self.steps_seen < self.config.warmup_steps:
+            b = random_behaviour(x.shape[0], self.act_dim, self.generator)
+        else:
+            b = self.policy.behaviour(x, self.generator)
+        extras = {k: b[k].numpy().astype(np.float32) for k in self.EXTRAS}
+        return torch.tanh(b["u"]).numpy().astype(np.float32), extras
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """Evaluation actions in [−1, 1] for (obs_dim,) or (N, obs_dim); deterministic: tanh(mean)."""
+        x, single = self._obs(obs)
+        u = self.policy(x)[0] if deterministic else self.policy.behaviour(x, self.generator)["u"]
+        a = torch.tanh(u).numpy().astype(np.float32)
+        return a[0] if single else a
+
+    def set_demonstrations(self, states: np.ndarray, actions: np.ndarray, weight: float) -> None:
+        """Expert pairs (actions in [−1, 1]) for the term ``weight · mean log π(a|s)``. Not part
+        of ``state_dict``: set them again after loading one."""
+        self.demos = Demonstrations(states, actions, weight, self.obs_dim, self.act_dim)
+
+    # ----------------------------------------------------------------- updating
+    def update(self, rollout: Rollout) -> dict[str, float]:
+        """Store the rollout; once past warm-up, train on a fresh batch of segments."""
+        if self.replay is None:
+            self.replay = self._new_replay(rollout.rewards.shape[1])
+        self.replay.append(rollout)
+        self.steps_seen += rollout.num_steps
+        if self.steps_seen < self.config.warmup_steps:
+            stats = {k: math.nan for k in self.STATS}
+            stats["warmup"] = 1.0
+        else:
+            stats = self.learn()
+            stats["warmup"] = 0.0
+            self.updates += 1
+        self.normalizer.update(torch.as_tensor(rollout.flat("obs")))  # used from the next update on
+        return stats
+
+    def learn(self) -> dict[str, float]:
+        raise NotImplementedError
+
+    def _new_replay(self, num_envs: int) -> SegmentReplay:
+        per_env = self.config.replay_size // num_envs
+        require(per_env >= max(1, self.config.batch_size // num_envs),
+                f"replay_size {self.config.replay_size} leaves {per_env} transitions per env for {num_envs} envs, "
+                f"fewer than a batch needs")
+        return SegmentReplay(per_env, num_envs, self.obs_dim, self.act_dim, self.EXTRAS)
+
+    def draw_segments(self) -> list[dict[str, torch.Tensor]]:
+        """Per env the newest n_steps/N transitions and one random window (batch_size/N in all)."""
+        n = self.replay.num_envs
+        n_latest = max(1, self.config.n_steps // n)
+        window = max(0, self.config.batch_size // n - n_latest)
+        segments = self.replay.latest_and_window(n_latest, window, self.generator)
+        for seg in segments:
+            seg["obs"], seg["next_obs"] = self.normalizer(seg["obs"]), self.normalizer(seg["next_obs"])
+        return segments
+
+    def imitation_term(self) -> Callable[[], torch.Tensor] | None:
+        """``weight · mean log π(a|s)`` on one minibatch of the demonstrations (drawn now, the
+        same for the whole step), or None without demonstrations."""
+        if self.demos is None or self.demos.weight == 0.0:
+            return None
+        states, actions = self.demos.minibatch(self.config.bc_batch_size, self.generator)
+        with torch.no_grad():
+            states = self.normalizer(states)
+        weight = self.demos.weight
+        return lambda: weight * log_likelihood(*self.policy(states), actions)
+
+    def fit(self, name: str, loss_fn: Callable[[], torch.Tensor]) -> float:
+        """``value_epochs`` full-batch Adam steps of critic ``name``; the loss before the first.
+
+        A non-finite loss stops training with a CorkitError (nothing is saved by the update)."""
+        net, opt, c = self.nets[name], self.optimizers[name], self.config
+        first = math.nan
+        for epoch in range(c.value_epochs):
+            loss = loss_fn()
+            value = float(loss.detach())
+            if not math.isfinite(value):
+                raise CorkitError(f"{self.name}: NaN/inf in the {name} loss (update {self.updates + 1}, epoch "
+                                  f"{epoch + 1}); training stopped — lower critic_lr or check the rewards")
+            first = value if epoch == 0 else first
+            opt.zero_grad()
+            loss.backward()
+            if c.max_grad_norm > 0:
+                nn.utils.clip_grad_norm_(net.parameters(), c.max_grad_norm)
+            opt.step()
+        return first
+
+    def policy_step(self, surrogates, max_kl: float, accept_kl: float) -> dict[str, float]:
+        c = self.config
+        return closed_form_step(list(self.policy.parameters()), surrogates, c.limit, max_kl, accept_kl,
+                                c.cg_iters, c.cg_damping, c.line_decay, c.max_backtracks)
+
+    @staticmethod
+    def clock() -> float:
+        return time.perf_counter()
+
+    # ----------------------------------------------------------------- persistence
+    def state_dict(self) -> dict:
+        """Networks, optimisers, counters, the generator and the replay; tensors and numbers
+        only (a deep copy), loadable with ``torch.load(weights_only=True)``."""
+        return copy.deepcopy({
+            "nets": {k: m.state_dict() for k, m in self.nets.items()},
+            "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+            "counters": {"steps_seen": self.steps_seen, "updates": self.updates},
+            "generator": self.generator.get_state(),
+            "replay": self.replay.state_dict() if self.replay is not None else {},
+        })
+
+    def load_state_dict(self, state: dict) -> None:
+        missing = set(self.nets) - set(state.get("nets", {}))
+        if missing:
+            raise KeyError(f"state has no entry for {sorted(missing)}")
+        for k, m in self.nets.items():
+            m.load_state_dict(state["nets"][k])
+        for k, o in self.optimizers.items():
+            o.load_state_dict(state["optimizers"][k])
+        self.steps_seen = int(state["counters"]["steps_seen"])
+        self.updates = int(state["counters"]["updates"])
+        self.generator.set_state(state["generator"])
+        replay = state.get("replay") or {}
+        if int(replay.get("num_envs", 0)) > 0:
+            self.replay = self._new_replay(int(replay["num_envs"]))
+            self.replay.load_state_dict(replay)
+        else:
+            self.replay = None
