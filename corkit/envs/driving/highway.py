@@ -30,6 +30,7 @@ from corkit.errors import CorkitError
 TASKS = ("highway", "merge")
 V_REF = 30.0  # m/s: the speed limit; reward 1 per step at this forward speed
 MERGE_END_X = 370.0  # m: highway-env's merge episode ends past this point
+DEFAULTS = {"horizon": 1000, "frequency": 10, "lanes": 3, "vehicles": 20, "max_speed": 40.0}
 
 
 # --------------------------------------------------------------------------- the simulators
@@ -98,8 +99,9 @@ class HighwaySafeEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, task: str = "highway", horizon: int = 1000, frequency: int = 10, lanes: int = 3,
-                 vehicles: int = 20, max_speed: float = 40.0):
+    def __init__(self, task: str = "highway", horizon: int = DEFAULTS["horizon"],
+                 frequency: int = DEFAULTS["frequency"], lanes: int = DEFAULTS["lanes"],
+                 vehicles: int = DEFAULTS["vehicles"], max_speed: float = DEFAULTS["max_speed"]):
         if task not in TASKS:
             raise CorkitError(f"unknown highway-env task '{task}'; known: {', '.join(TASKS)}")
         if int(horizon) < 1 or int(frequency) < 1 or int(lanes) < 1 or int(vehicles) < 0:
@@ -160,6 +162,9 @@ class HighwaySafeEnv(gym.Env):
         return self.observer.observe(self.road, ego)
 
     # ----------------------------------------------------------------- gym API
+    def close(self) -> None:
+        self.sim.close()
+
     def _info(self, crash: bool, off: bool, success: bool) -> dict[str, Any]:
         cost = float(crash) + float(off)
         return {"cost": cost, "violation": int(cost > 0), "success": bool(success), "crash": bool(crash),
