@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
+from typing import Annotated, List, Optional
 
 import typer
 
@@ -15,17 +15,17 @@ app = typer.Typer(help="Build and inspect expert state stores (the input of `cor
 
 @app.command("build")
 def build(
-    reward: List[str] = typer.Option(..., "--reward", help="Reward-expert dataset NAME@V (repeatable)."),
-    safe: List[str] = typer.Option(..., "--safe", help="Safe-expert dataset NAME@V (repeatable)."),
-    out: Path = typer.Option(..., "--out", help="Store directory to create (stores/NAME)."),
-    human: Optional[List[str]] = typer.Option(None, "--human", help="Human dataset NAME@V added to the reward set (repeatable)."),
-    filters: Optional[List[str]] = typer.Option(None, "--filter", help="Keep episodes: success | min-return=X | max-cost=Y | max-violations=N; both sets (repeatable, all must hold)."),
-    reward_filters: Optional[List[str]] = typer.Option(None, "--reward-filter", help="Like --filter, reward set only."),
-    safe_filters: Optional[List[str]] = typer.Option(None, "--safe-filter", help="Like --filter, safe set only."),
-    root: Optional[Path] = typer.Option(None, "--root", help="Datasets root (default $CORKIT_DATASETS or ./datasets)."),
-    force: bool = typer.Option(False, "--force", help="Replace an existing store at --out."),
-    fit: bool = typer.Option(False, "--fit", help="Also run `corkit fit` with its defaults (alpha 3, normalize none)."),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    reward: Annotated[List[str], typer.Option("--reward", help="Reward-expert dataset NAME@V (repeatable).")],
+    safe: Annotated[List[str], typer.Option("--safe", help="Safe-expert dataset NAME@V (repeatable).")],
+    out: Annotated[Path, typer.Option("--out", help="Store directory to create (stores/NAME).")],
+    human: Annotated[Optional[List[str]], typer.Option("--human", help="Human dataset NAME@V added to the reward set (repeatable).")] = None,
+    filters: Annotated[Optional[List[str]], typer.Option("--filter", help="Keep episodes: success | min-return=X | max-cost=Y | max-violations=N; both sets (repeatable, all must hold).")] = None,
+    reward_filters: Annotated[Optional[List[str]], typer.Option("--reward-filter", help="Like --filter, reward set only.")] = None,
+    safe_filters: Annotated[Optional[List[str]], typer.Option("--safe-filter", help="Like --filter, safe set only.")] = None,
+    root: Annotated[Optional[Path], typer.Option("--root", help="Datasets root (default $CORKIT_DATASETS or ./datasets).")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing store at --out.")] = False,
+    fit: Annotated[bool, typer.Option("--fit", help="Also run `corkit fit` with its defaults (paper kernel, alpha 3, normalize none).")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the store summary as JSON on stdout.")] = False,
 ) -> None:
     """Stream the datasets' states and actions into an indexed, memory-mappable store.
 
@@ -58,20 +58,24 @@ def build(
         return
     _print_summary(summary, stats=fit_report is None)  # print_report shows the fresh statistics
     if fit_report is not None:
+        from corkit.cli.common import err_console
         from corkit.cli.fit import print_report
 
-        print_report(fit_report)
+        print_report(fit_report.to_dict())
+        if fit_report.warning:
+            err_console.print(f"[bold yellow]warning:[/] {fit_report.warning}", highlight=False)
     else:
         console.print(f"next: [bold]corkit fit --store {path}[/]")
 
 
 @app.command("show")
 def show(
-    store: Path = typer.Argument(..., help="Store directory (stores/NAME)."),
-    verify: bool = typer.Option(False, "--verify", help="Re-hash every file against the manifest (reads everything)."),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of tables."),
+    store: Annotated[Path, typer.Argument(help="Store directory (stores/NAME).")],
+    verify: Annotated[bool, typer.Option("--verify", help="Re-hash every file against the manifest and stats.json (reads everything).")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the store summary as JSON on stdout.")] = False,
 ) -> None:
-    """What a store holds: env, dims, sets and their sources, episodes, fitted statistics."""
+    """What a store holds: env, dims, sets and their sources, episodes, the fitted CoR kernel and
+    its held-out separation (from `corkit fit`)."""
     from corkit.store import open_store
 
     st = open_store(store, verify=verify)
@@ -102,10 +106,13 @@ def _summary(st) -> dict:
            "sets": sets, "fitted": st.fitted}
     if st.fitted:
         s = st.stats
+        # diagnostics: the fit report (schema corkit-fit/2: separation per kernel); a store
+        # fitted by an older corkit has none (refit to see it)
+        diag = s.diagnostics if s.diagnostics.get("schema") == "corkit-fit/2" else None
         out["stats"] = {"alpha": s.alpha, "normalize": s.normalize, "msd_reward": s.msd_reward,
                         "msd_safe": s.msd_safe,
                         "mean_distance": float(((s.mu_reward - s.mu_safe) ** 2).sum() ** 0.5),
-                        "diagnostics": s.diagnostics.get("sets")}
+                        "kernel": s.kernel, "diagnostics": diag}
     return out
 
 
@@ -127,16 +134,22 @@ def _print_summary(summary: dict, stats: bool = True) -> None:
                           _num(s["success_rate"]), ", ".join(s["filters"]) or "–")
                          for n, s in summary["sets"].items()]))
     if summary["fitted"] and stats:
+        from corkit.cli.fit import describe_kernel, print_separation
+
         st = summary["stats"]
         console.print(table("CoR statistics", ["alpha", "normalize", "msd reward", "msd safe",
                                                "||μ_reward − μ_safe||"],
                             [(st["alpha"], st["normalize"], st["msd_reward"], st["msd_safe"],
                               st["mean_distance"])]))
+        console.print(f"kernel: {describe_kernel(st['kernel'])}")
         if st["diagnostics"]:
-            console.print(table("CoR on the experts' own states (from fit)",
-                                ["set", "states", "mean", "q05", "q50", "q95", "own side of 0.5"],
-                                [(d["set"], d["n_states"], d["mean"], d["q05"], d["q50"], d["q95"],
-                                  f"{100 * d['own_side']:.1f}%") for d in st["diagnostics"]]))
+            print_separation(st["diagnostics"], title_prefix="(from fit) ")
+            if st["diagnostics"].get("warning"):
+                console.print(f"[bold yellow]fit warned:[/] {st['diagnostics']['warning']}",
+                              highlight=False)
+        else:
+            console.print(f"no separation diagnostics (fitted by an older corkit); run "
+                          f"[bold]corkit fit --store {summary['store']}[/]")
 
 
 def _num(v):

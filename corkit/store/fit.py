@@ -1,18 +1,29 @@
-"""``corkit fit``: CoR statistics of a store, plus diagnostics of how well the sets separate.
+"""``corkit fit``: CoR statistics and a CoR kernel for a store, and how well the kernel separates
+the two expert sets on held-out episodes.
 
-One streaming pass per expert set computes the float64 statistics chunk by chunk (merged with
-Chan's update, :mod:`.stats`) and, over the very same bytes, the sha256 that the manifest
-promises, so statistics are never fitted on a corrupt matrix. A second pass evaluates CoR on
-each set's own states: mean and the fraction on its own side of 0.5 over all states, quantiles
-over all states up to ``quantile_sample`` (a regular stride beyond). Statistics and diagnostics
-go into ``stats.json`` with one atomic replace; nothing is written if anything fails.
+1. Statistics. One streaming pass per expert set computes the float64 statistics chunk by chunk
+   (merged with Chan's update, :mod:`.stats`) and, over the very same bytes, the sha256 that the
+   manifest promises, so nothing is fitted on a corrupt matrix.
+2. Kernel. ``paper`` needs nothing more; ``knn`` builds a faiss index per set (and, for an
+   approximate index, measures its recall@K against an exact one on the other set's states);
+   ``classifier`` trains and calibrates a small network (:mod:`.kernels`).
+3. Separation (:mod:`.separation`). Each set's episodes are split, seeded, into fit / held-out
+   parts; the kernel (every kernel with ``compare``) is fitted again on the fit parts only and
+   evaluated on up to ``holdout_sample`` held-out states per set: quantiles q05 … q95, the
+   held-out ROC-AUC, the spread q95 − q05 and the per-step shaping range λr·spread, λc·spread.
+   The "do not separate" warning comes from the AUC and the spread (:data:`MIN_AUC`,
+   :data:`MIN_SPREAD`).
+4. Files. Kernel files get content-addressed names (written to a temporary file, then renamed);
+   ``stats.json`` — statistics, the kernel's record (parameters, files with sha256, measurements)
+   and the diagnostics — is replaced atomically after them, and only then are files of an
+   earlier kernel removed. Nothing of an earlier fit changes if anything fails before that.
 """
 
 from __future__ import annotations
 
 import hashlib
-import math
-from dataclasses import asdict, dataclass
+import time
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -21,14 +32,17 @@ import numpy as np
 from corkit.cor import CorEvaluator, check_alpha
 from corkit.errors import CorkitError
 from corkit.store import layout
+from corkit.store.kernels import (DEFAULT_EPOCHS, DEFAULT_HIDDEN, DEFAULT_K, KERNELS, KernelSpec,
+                                  space_of)
+from corkit.store.separation import (MIN_AUC, MIN_SPREAD, Separation, ranges_rows, separation,
+                                     split_ranges, stride_sample)
 from corkit.store.stats import NORMALIZE, CorStats, SetStats, merge_all
 from corkit.store.store import Store, _check_hash, open_store
 
-# A set "separates" when at least this fraction of its own states is on its own side of 0.5
-# (0.5 would be a coin flip: CoR then says nothing about which expert a state resembles).
-MIN_OWN_SIDE = 0.6
-QUANTILES = (0.05, 0.5, 0.95)
+REPORT_SCHEMA = "corkit-fit/2"
+KERNEL_FILE_GLOBS = ("knn-*.faiss", "classifier-*.pt")
 OnRows = Callable[[str, int, int], None]  # (phase, rows just processed, rows of that phase)
+SetDiagnostics = Separation  # the name corkit.store exported before kernels (one per kernel now)
 
 
 @dataclass
@@ -36,23 +50,27 @@ class FitConfig:
     store: Path
     alpha: float = 3.0
     normalize: str = "none"
+    kernel: str = "paper"
+    k: int = DEFAULT_K
+    index: str = "flat"
+    nprobe: int | None = None
+    ef_search: int | None = None
+    hidden: tuple[int, ...] = DEFAULT_HIDDEN
+    epochs: int = DEFAULT_EPOCHS
+    seed: int = 0                   # held-out split and classifier
+    holdout: float = 0.2            # share of each set's episodes held out for separation
+    holdout_sample: int = 10_000    # held-out states per set evaluated (a regular stride beyond)
+    compare: bool = False           # measure the separation of every kernel, not only the fitted one
+    lambda_r: float = 0.1           # for the per-step shaping range (paper values)
+    lambda_c: float = 0.01
+    recall_queries: int = 1000      # approximate kNN index: queries per set for recall@K
     verify: bool = True
     chunk_rows: int = 65536
-    quantile_sample: int = 2_000_000
 
-
-@dataclass
-class SetDiagnostics:
-    """CoR of one expert set's own states under the fitted statistics."""
-
-    set: str
-    n_states: int
-    mean: float
-    q05: float
-    q50: float
-    q95: float
-    own_side: float   # reward: fraction with CoR > 0.5; safe: fraction with CoR < 0.5
-    n_quantile: int   # states the quantiles were computed from
+    def spec(self, name: str | None = None) -> KernelSpec:
+        return KernelSpec(name=name or self.kernel, k=self.k, index=self.index, nprobe=self.nprobe,
+                          ef_search=self.ef_search, hidden=tuple(self.hidden), epochs=self.epochs,
+                          seed=self.seed)
 
 
 @dataclass
@@ -63,13 +81,31 @@ class FitReport:
     normalize: str
     msd_reward: float
     msd_safe: float
-    mean_distance: float   # ||μ_reward − μ_safe||
-    sets: list[SetDiagnostics]
+    mean_distance: float            # ||μ_reward − μ_safe||
+    kernel: dict[str, Any]          # the fitted kernel: name, params, files, info
+    holdout: dict[str, Any]         # fraction, seed, sample, per-set split sizes
+    lambda_r: float
+    lambda_c: float
+    expert_per_step: dict[str, dict[str, float | None]]   # set → mean task reward / cost per step
+    separation: list[Separation]    # the fitted kernel first, then the others with compare
     separated: bool
     warning: str | None
+    schema: str = REPORT_SCHEMA
+    thresholds: dict[str, float] = field(default_factory=lambda: {"min_auc": MIN_AUC,
+                                                                   "min_spread": MIN_SPREAD})
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        d["separation"] = [s.to_dict() for s in self.separation]
+        return d
+
+
+@dataclass
+class FittedKernel:
+    spec: KernelSpec
+    evaluator: Any                  # kernel(states) → CoR
+    info: dict[str, Any]            # what fit measured (recall, fit time, size, …)
+    payload: Any = None             # knn: {set: faiss index}; classifier: weights
 
 
 def stats_and_hash(matrix: np.ndarray, path: Path, chunk_rows: int,
@@ -88,34 +124,170 @@ def stats_and_hash(matrix: np.ndarray, path: Path, chunk_rows: int,
     return merge_all(parts), h.hexdigest()
 
 
-def diagnose(ev: CorEvaluator, states: np.ndarray, set_name: str, quantile_sample: int,
-             block: int = 1 << 20, on_rows: Callable[[int], None] | None = None) -> SetDiagnostics:
-    n = states.shape[0]
-    stride = max(1, math.ceil(n / quantile_sample))
-    total = 0.0
-    own = 0
-    kept = []
-    for lo in range(0, n, block):
-        v = ev.numpy(states[lo:lo + block])
-        total += float(v.sum(dtype=np.float64))
-        own += int((v > 0.5).sum() if set_name == "reward" else (v < 0.5).sum())
-        kept.append(v[(-lo) % stride::stride])
-        if on_rows is not None:
-            on_rows(len(v))
-    sample = np.concatenate(kept)
-    q = np.quantile(sample.astype(np.float64), QUANTILES)
-    return SetDiagnostics(set_name, n, total / n, float(q[0]), float(q[1]), float(q[2]), own / n,
-                          int(sample.size))
+def ranges_stats(matrix: Any, ranges: np.ndarray) -> SetStats:
+    """Statistics of the rows in ``ranges`` (one chunk per range, merged)."""
+    return merge_all([SetStats.from_array(matrix[a:b]) for a, b in ranges if b > a])
+
+
+def episode_ranges(st: Store, set_name: str) -> np.ndarray:
+    eps = st.episodes[st.episodes["set"] == set_name]
+    return eps[["start", "stop"]].to_numpy(dtype=np.int64).reshape(-1, 2)
+
+
+def fit_kernel(spec: KernelSpec, stats: CorStats, data: dict[str, Any], ranges: dict[str, np.ndarray],
+               recall_queries: int = 0) -> FittedKernel:
+    """Fit ``spec`` on ``data[set]`` (every row; ``ranges`` are its episodes, in ``data``'s rows)
+    with ``stats`` fitted on the same rows."""
+    t0 = time.perf_counter()
+    if spec.name == "paper":
+        return FittedKernel(spec, CorEvaluator(stats.params()), {})
+    if spec.name == "knn":
+        from corkit.store import knn
+
+        space = space_of(stats, "knn")
+        search = knn.default_search(spec.index, spec.k, spec.nprobe, spec.ef_search)
+        indexes = {}
+        for set_name in ("reward", "safe"):
+            indexes[set_name] = knn.build_index(data[set_name], space, spec.index)
+            knn.apply_search_params(indexes[set_name], search)
+        info: dict[str, Any] = {"search": search, "fit_seconds": time.perf_counter() - t0,
+                                "recall": None, "exact": spec.index == "flat"}
+        if spec.index != "flat" and recall_queries > 0:
+            rec = {}
+            for set_name, other in (("reward", "safe"), ("safe", "reward")):
+                rows = stride_sample(np.arange(data[other].shape[0]), recall_queries)
+                rec[set_name] = knn.measure_recall(indexes[set_name], data[set_name], space,
+                                                   np.asarray(data[other][rows]), spec.k)
+            info["recall"] = min(rec.values())
+            info["recall_by_set"] = rec
+            info["recall_queries"] = recall_queries
+        ev = knn.KnnKernel(indexes, data, space, spec.k, stats.alpha)
+        return FittedKernel(spec, ev, info, indexes)
+    from corkit.store import classifier
+
+    space = space_of(stats, "classifier")
+    rng = np.random.default_rng([spec.seed, 1])
+    z: dict[str, dict[str, np.ndarray]] = {"train": {}, "cal": {}}
+    for set_name in ("reward", "safe"):
+        part = split_ranges(ranges[set_name], classifier.CALIBRATION_FRACTION, rng)
+        z["train"][set_name] = space.apply(np.asarray(data[set_name][part.fit_rows]))
+        z["cal"][set_name] = space.apply(np.asarray(data[set_name][part.held_out_rows]))
+    weights, info = classifier.fit_classifier(z["train"]["reward"], z["train"]["safe"],
+                                              z["cal"]["reward"], z["cal"]["safe"],
+                                              spec.hidden, spec.epochs, spec.seed)
+    return FittedKernel(spec, classifier.ClassifierKernel(weights, space), info, weights)
+
+
+def _subset(matrix: Any, ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of ``ranges`` as one array, and the ranges renumbered in it."""
+    rows = ranges_rows(ranges)
+    lengths = ranges[:, 1] - ranges[:, 0]
+    stops = np.cumsum(lengths)
+    return np.asarray(matrix[rows]), np.stack([stops - lengths, stops], axis=1)
+
+
+def held_out_separation(cfg: FitConfig, st: Store, alpha: float,
+                        on_rows: OnRows | None = None) -> tuple[list[Separation], dict[str, Any]]:
+    """Fit each diagnosed kernel on the fit episodes, evaluate it on held-out states."""
+    rng = np.random.default_rng(cfg.seed)
+    splits = {s: split_ranges(episode_ranges(st, s), cfg.holdout, rng) for s in layout.SETS}
+    fit_data, fit_ranges, held = {}, {}, {}
+    for s in layout.SETS:
+        fit_data[s], fit_ranges[s] = _subset(st.states(s), splits[s].fit)
+        rows = stride_sample(splits[s].held_out_rows, cfg.holdout_sample)
+        held[s] = np.asarray(st.states(s)[rows])
+    fit_stats = CorStats(alpha, cfg.normalize, ranges_stats(fit_data["reward"], fit_ranges["reward"]),
+                         ranges_stats(fit_data["safe"], fit_ranges["safe"]), st.content_hash)
+    names = [cfg.kernel] + ([k for k in KERNELS if k != cfg.kernel] if cfg.compare else [])
+    out = []
+    for name in names:
+        spec = cfg.spec(name)
+        if name == "knn":  # K can exceed the smaller fit part (e.g. K = set size)
+            spec = KernelSpec(**{**asdict(spec), "k": min(spec.k, *(len(fit_data[s]) for s in layout.SETS))})
+        fitted = fit_kernel(spec, fit_stats, fit_data, fit_ranges)
+        cor = {}
+        for s in layout.SETS:
+            cor[s] = fitted.evaluator(held[s])
+            if on_rows is not None:
+                on_rows(f"held-out CoR ({name})", len(held[s]), 2 * len(held[s]))
+        out.append(separation(name, spec.params(), cor["reward"], cor["safe"], cfg.lambda_r,
+                              cfg.lambda_c, fitted.info.get("fit_seconds", 0.0)))
+    info = {"fraction": cfg.holdout, "seed": cfg.seed, "sample": cfg.holdout_sample,
+            "split": {s: {**splits[s].to_dict(), "evaluated_states": int(len(held[s]))}
+                      for s in layout.SETS}}
+    return out, info
+
+
+def _warning(cfg: FitConfig, seps: list[Separation], st: Store) -> str | None:
+    if not seps:
+        return ("held-out separation was not measured (each expert set needs at least two "
+                "states); CoR may not guide training")
+    first = seps[0]
+    if first.separated:
+        return None
+    msg = (f"the reward and safe sets do not separate under the {first.kernel} kernel: "
+           + "; ".join(first.problems))
+    better = [s for s in seps[1:] if s.separated]
+    if better:
+        best = max(better, key=lambda s: (s.auc, s.spread))
+        return msg + (f". The {best.kernel} kernel does (held-out AUC {best.auc:.3f}, spread "
+                      f"{best.spread:.3g}): corkit fit --store {st.path} --kernel {best.kernel}")
+    hints = [] if cfg.compare else [f"compare the kernels with `corkit fit --store {st.path} --compare`"]
+    if cfg.normalize != "standard":
+        hints.append("try --normalize standard")
+    hints.append("check that the two experts behave differently")
+    return msg + "; " + ", or ".join(hints)
+
+
+def _per_step(st: Store) -> dict[str, dict[str, float | None]]:
+    out = {}
+    for s in layout.SETS:
+        eps = st.episodes[st.episodes["set"] == s]
+        n = float(eps["length"].sum())
+        out[s] = {"reward": float(eps["return"].sum()) / n if n else None,
+                  "cost": float(eps["cost"].sum()) / n if n else None}
+    return out
+
+
+def _write_kernel(fitted: FittedKernel, directory: Path) -> dict[str, Any]:
+    if fitted.spec.name == "knn":
+        from corkit.store import knn
+
+        return {s: knn.write_index(fitted.payload[s], directory, s) for s in layout.SETS}
+    if fitted.spec.name == "classifier":
+        from corkit.store import classifier
+
+        return {"weights": classifier.write_weights(fitted.payload, directory)}
+    return {}
+
+
+def _remove_stale(directory: Path, keep: set[str]) -> None:
+    for pattern in KERNEL_FILE_GLOBS:
+        for f in directory.glob(pattern):
+            if f.name not in keep:
+                f.unlink(missing_ok=True)
+
+
+def check_config(cfg: FitConfig) -> KernelSpec:
+    check_alpha(cfg.alpha)
+    if cfg.normalize not in NORMALIZE:
+        raise CorkitError(f"unknown --normalize {cfg.normalize!r}; choose none or standard")
+    if cfg.chunk_rows < 1 or cfg.holdout_sample < 1 or cfg.recall_queries < 0:
+        raise CorkitError("chunk_rows and holdout_sample must be >= 1, recall_queries >= 0")
+    if not (0.0 < cfg.holdout < 1.0):
+        raise CorkitError(f"--holdout must be between 0 and 1 (exclusive), got {cfg.holdout}")
+    for flag, v in (("--lambda-r", cfg.lambda_r), ("--lambda-c", cfg.lambda_c)):
+        if not (np.isfinite(v) and v >= 0):
+            raise CorkitError(f"{flag} must be a finite number >= 0, got {v}")
+    return cfg.spec()
 
 
 def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
-    """Fit CoR statistics on a store and write them (atomically) into its stats.json."""
-    alpha = check_alpha(cfg.alpha)
-    if cfg.normalize not in NORMALIZE:
-        raise CorkitError(f"unknown --normalize {cfg.normalize!r}; choose none or standard")
-    if cfg.chunk_rows < 1 or cfg.quantile_sample < 1:
-        raise CorkitError("chunk_rows and quantile_sample must be >= 1")
+    """Fit CoR statistics and the kernel on a store and write them into it (see the module doc)."""
+    spec = check_config(cfg)
+    alpha = float(cfg.alpha)
     st: Store = open_store(cfg.store, with_stats=False)
+    spec.check_sizes(len(st.reward_states), len(st.safe_states))
     stats_by_set = {}
     for set_name in layout.SETS:
         name = layout.matrix_file(set_name, "states")
@@ -129,23 +301,42 @@ def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
         stats_by_set[set_name] = s
     stats = CorStats(alpha, cfg.normalize, stats_by_set["reward"], stats_by_set["safe"],
                      st.content_hash)
-    ev = CorEvaluator(stats.params())
-    diags = []
-    for set_name in layout.SETS:
-        tick = (lambda n, s=set_name: on_rows(f"CoR {s}", n, len(st.states(s)))) if on_rows else None
-        diags.append(diagnose(ev, st.states(set_name), set_name, cfg.quantile_sample, on_rows=tick))
-    separated = all(d.own_side >= MIN_OWN_SIDE for d in diags)
-    warning = None
-    if not separated:
-        sides = ", ".join(f"{d.set} {100 * d.own_side:.1f}%" for d in diags)
-        warning = (f"the reward and safe sets do not separate (states on their own side of 0.5: "
-                   f"{sides}; want >= {100 * MIN_OWN_SIDE:.0f}%): CoR will barely guide training; "
-                   f"check that the two experts behave differently"
-                   + ("" if cfg.normalize == "standard" else ", or try --normalize standard"))
+    if on_rows is not None:
+        on_rows(f"kernel {spec.name}", 0, 1)
+    fitted = fit_kernel(spec, stats, {s: st.states(s) for s in layout.SETS},
+                        {s: episode_ranges(st, s) for s in layout.SETS}, cfg.recall_queries)
+    if min(len(st.reward_states), len(st.safe_states)) >= 2:
+        seps, holdout = held_out_separation(cfg, st, alpha, on_rows)
+    else:
+        seps, holdout = [], {"fraction": cfg.holdout, "seed": cfg.seed,
+                             "sample": cfg.holdout_sample, "split": None}
+    files = _write_kernel(fitted, st.path)
+    info = dict(fitted.info)
+    if files:
+        info["bytes"] = int(sum(f["bytes"] for f in files.values()))
+    record = {"name": spec.name, "params": spec.params(), "files": files, "info": info}
+    warning = _warning(cfg, seps, st)
     report = FitReport(str(st.path), st.content_hash, alpha, cfg.normalize, stats.msd_reward,
                        stats.msd_safe, float(np.linalg.norm(stats.mu_reward - stats.mu_safe)),
-                       diags, separated, warning)
+                       record, holdout, cfg.lambda_r, cfg.lambda_c, _per_step(st), seps,
+                       bool(seps) and seps[0].separated, warning)
     final = CorStats(alpha, cfg.normalize, stats.reward, stats.safe, st.content_hash,
-                     diagnostics=report.to_dict())
-    layout.write_json_atomic(st.path / layout.STATS, final.to_dict())
+                     diagnostics=report.to_dict(), kernel=record)
+    try:
+        layout.write_json_atomic(st.path / layout.STATS, final.to_dict())
+    except BaseException:
+        _remove_stale(st.path, _referenced(st.path))   # the new files, never recorded
+        raise
+    _remove_stale(st.path, {f["name"] for f in files.values()})
     return report
+
+
+def _referenced(directory: Path) -> set[str]:
+    """Kernel files the current stats.json names (kept when a fit fails half-way)."""
+    try:
+        import json
+
+        d = json.loads((directory / layout.STATS).read_text())
+        return {f["name"] for f in d.get("kernel", {}).get("files", {}).values()}
+    except (OSError, ValueError, AttributeError, TypeError, KeyError):
+        return set()

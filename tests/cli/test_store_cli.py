@@ -34,7 +34,8 @@ def root(tmp_path):
 
 
 def _json(res):
-    return json.loads(res.output[res.output.index("{"):])
+    assert res.exit_code == 0, res.output
+    return json.loads(res.stdout)  # warnings go to stderr
 
 
 def _one_error_line(res, text):
@@ -63,16 +64,24 @@ def test_build_show_fit(cli, tmp_path, root):
 
     st = corkit.store.open(out)
     A, B = np.asarray(st.reward_states, np.float64), np.asarray(st.safe_states, np.float64)
-    own = st.cor(st.reward_states)
-    assert rep["sets"][0]["mean"] == pytest.approx(float(own.astype(np.float64).mean()), rel=1e-6)
+    assert rep["schema"] == "corkit-fit/2" and rep["kernel"]["name"] == "paper"
+    assert [s["kernel"] for s in rep["separation"]] == ["paper"]
+    assert rep["holdout"]["split"]["reward"]["held_out_episodes"] == 1  # 2 episodes kept
     assert rep["msd_reward"] == pytest.approx(((A - A.mean(0)) ** 2).sum(1).mean(), rel=1e-12)
     assert rep["msd_safe"] == pytest.approx(((B - B.mean(0)) ** 2).sum(1).mean(), rel=1e-12)
-    assert rep["separated"] is True and rep["alpha"] == 3.0
+    assert rep["separated"] == rep["separation"][0]["separated"] and rep["alpha"] == 3.0
     res = cli("fit", "--store", out, "--alpha", "2", "--normalize", "standard")
     assert res.exit_code == 0, res.output
-    assert "own side of 0.5" in res.output and "normalize standard" in res.output
+    assert "held-out AUC" in res.output and "normalize standard" in res.output and "q25" in res.output
     res = cli("store", "show", out, "--verify")
     assert res.exit_code == 0 and "all files match" in res.output and "CoR statistics" in res.output
+    assert "(from fit) CoR separation" in res.output
+    res = cli("fit", "--store", out, "--kernel", "knn", "--k", "5", "--json")
+    assert res.exit_code == 0, res.output
+    rep = _json(res)
+    shown = _json(cli("store", "show", out, "--json"))
+    assert shown["stats"]["kernel"] == rep["kernel"] and shown["stats"]["diagnostics"] == rep
+    assert "knn, K 5, flat index" in cli("store", "show", out).output
 
 
 def test_build_with_fit_flag(cli, tmp_path, root):
@@ -81,11 +90,13 @@ def test_build_with_fit_flag(cli, tmp_path, root):
     assert res.exit_code == 0, res.output
     assert res.stdout.startswith("{")
     out = _json(res)
-    assert out["fitted"] is True and out["fit"]["sets"][1]["set"] == "safe"
+    assert out["fitted"] is True and out["fit"]["kernel"]["name"] == "paper"
+    assert out["stats"]["diagnostics"] == out["fit"]
     res = cli("store", "build", "--reward", "rew@v1", "--safe", "safe@v1", "--out", tmp_path / "s2",
               "--root", root, "--fit")
     assert res.exit_code == 0, res.output
     assert res.output.count("own side of 0.5") == 1  # the fresh diagnostics, printed once
+    assert res.output.count("CoR separation on held-out episodes") == 1
 
 
 def test_build_errors_are_one_line(cli, tmp_path, root):
@@ -114,7 +125,19 @@ def test_fit_and_show_errors_are_one_line(cli, tmp_path, root):
                "--root", root).exit_code == 0
     _one_error_line(cli("fit", "--store", out, "--normalize", "minmax"), "unknown --normalize 'minmax'")
     _one_error_line(cli("fit", "--store", out, "--alpha", "-1"), "alpha must be a finite number > 0")
+    _one_error_line(cli("fit", "--store", out, "--kernel", "gp"),
+                    "unknown --kernel 'gp'; known kernels: paper, knn, classifier")
+    _one_error_line(cli("fit", "--store", out, "--kernel", "knn", "--k", "0"), "--k must be an integer >= 1, got 0")
+    _one_error_line(cli("fit", "--store", out, "--kernel", "knn", "--k", "101"),
+                    "--k 101 is above the size of the reward set (100 states); choose 1 <= K <= 100")
+    _one_error_line(cli("fit", "--store", out, "--kernel", "knn", "--index", "lsh"), "unknown --index 'lsh'")
+    _one_error_line(cli("fit", "--store", out, "--kernel", "classifier", "--hidden", "a,b"), "--hidden must be")
+    _one_error_line(cli("fit", "--store", out, "--holdout", "1"), "--holdout must be between 0 and 1")
     assert not (out / "stats.json").exists()
+    assert cli("fit", "--store", out, "--kernel", "knn", "--k", "3").exit_code == 0
+    index = next(out.glob("knn-reward-*.faiss"))
+    index.write_bytes(index.read_bytes()[:64])
+    _one_error_line(cli("store", "show", out), "(knn kernel) has 64 bytes")
     f = out / "safe_states.npy"
     f.write_bytes(f.read_bytes()[:-8])
     _one_error_line(cli("store", "show", out), "safe_states.npy has")
@@ -127,7 +150,10 @@ def test_fit_warns_when_sets_do_not_separate(cli, tmp_path, root):
     assert cli("store", "build", "--reward", "same-a@v1", "--safe", "same-b@v1", "--out", out,
                "--root", root).exit_code == 0
     res = cli("fit", "--store", out)
-    assert res.exit_code == 0 and "do not separate" in res.output
+    assert res.exit_code == 0 and "do not separate under the paper kernel" in res.output
+    res = cli("fit", "--store", out, "--json")
+    assert res.exit_code == 0 and res.stdout.startswith("{")
+    assert _json(res)["warning"].startswith("the reward and safe sets do not separate")
 
 
 def test_bench_cor_small(cli):

@@ -1,4 +1,5 @@
-"""`fit_store`: statistics equal to brute force, mergeable, diagnostics, atomic writes, bad input."""
+"""`fit_store`: statistics equal to brute force, mergeable, held-out separation diagnostics
+(against an independent computation; their JSON schema), atomic writes, bad input."""
 
 from __future__ import annotations
 
@@ -52,35 +53,65 @@ def test_store_cor_equals_the_paper_formula_over_its_own_sets(tmp_path):
         np.testing.assert_allclose(got_t.numpy(), ref, rtol=1e-5)
 
 
-def test_diagnostics_match_an_independent_computation(tmp_path):
+def _held_out_reference(st, seed=0, fraction=0.2, kernel=brute_cor):
+    """The held-out evaluation redone by hand: same seeded split, the formula by brute force."""
+    from corkit.store.separation import split_ranges
+
+    rng = np.random.default_rng(seed)
+    fit, held = {}, {}
+    for s in ("reward", "safe"):
+        eps = st.episodes[st.episodes["set"] == s][["start", "stop"]].to_numpy()
+        sp = split_ranges(eps, fraction, rng)
+        X = np.asarray(st.states(s))
+        fit[s], held[s] = X[sp.fit_rows], X[sp.held_out_rows]
+    return {s: kernel(held[s], fit["reward"], fit["safe"]) for s in ("reward", "safe")}
+
+
+def _pairwise_auc(a, b):
+    return float(((a[:, None] > b[None, :]) + 0.5 * (a[:, None] == b[None, :])).mean())
+
+
+def test_held_out_diagnostics_match_an_independent_computation(tmp_path):
     path, _, _ = build(tmp_path, n_reward=10, n_safe=10)
     rep = fit_store(FitConfig(store=path))
     st = corkit.store.open(path)
-    A, B = np.asarray(st.reward_states), np.asarray(st.safe_states)
-    for d, S, own in zip(rep.sets, (A, B), (lambda c: c > 0.5, lambda c: c < 0.5)):
-        c = brute_cor(S, A, B)
-        assert d.n_states == len(S) == d.n_quantile
-        assert d.mean == pytest.approx(c.mean(), rel=1e-6)
-        np.testing.assert_allclose([d.q05, d.q50, d.q95], np.quantile(c, [0.05, 0.5, 0.95]), rtol=1e-6)
-        assert d.own_side == pytest.approx(own(c).mean())
-    assert rep.separated and rep.warning is None
-    assert rep.mean_distance == pytest.approx(np.linalg.norm(A.mean(0, dtype=np.float64) - B.mean(0, dtype=np.float64)))
+    ref = _held_out_reference(st)
+    sep = rep.separation[0]
+    assert sep.kernel == "paper" and len(rep.separation) == 1
+    for s in ("reward", "safe"):
+        q = sep.quantiles[s]
+        assert rep.holdout["split"][s]["evaluated_states"] == len(ref[s])
+        assert rep.holdout["split"][s]["held_out_episodes"] == 2
+        np.testing.assert_allclose([q["q05"], q["q25"], q["q50"], q["q75"], q["q95"]],
+                                   np.quantile(ref[s], [0.05, 0.25, 0.5, 0.75, 0.95]), rtol=1e-5)
+        assert q["mean"] == pytest.approx(ref[s].mean(), rel=1e-5)
+    assert sep.auc == pytest.approx(_pairwise_auc(ref["reward"], ref["safe"]), abs=1e-9)
+    pooled = np.quantile(np.r_[ref["reward"], ref["safe"]], [0.05, 0.95])  # equal sizes here?
+    if len(ref["reward"]) == len(ref["safe"]):
+        assert sep.spread == pytest.approx(pooled[1] - pooled[0], abs=1e-5)
+    assert sep.shaping_range["reward"] == pytest.approx(0.1 * sep.spread)
+    assert sep.shaping_range["cost"] == pytest.approx(0.01 * sep.spread)
+    assert rep.mean_distance == pytest.approx(np.linalg.norm(
+        np.asarray(st.reward_states, np.float64).mean(0) - np.asarray(st.safe_states, np.float64).mean(0)))
     saved = json.loads((path / "stats.json").read_text())
-    assert saved["diagnostics"]["sets"][0]["mean"] == rep.sets[0].mean
-    assert st.stats.diagnostics["separated"] is True
+    assert saved["diagnostics"]["separation"][0]["auc"] == sep.auc
+    assert st.stats.diagnostics["schema"] == "corkit-fit/2"
 
 
-def test_quantiles_from_a_stride_sample_beyond_the_cap(tmp_path):
-    path, _, _ = build(tmp_path)
-    rep = fit_store(FitConfig(store=path, quantile_sample=10))
-    st = corkit.store.open(path)
-    n = len(st.reward_states)
-    stride = -(-n // 10)
-    c = st.cor(st.reward_states)
-    d = rep.sets[0]
-    assert d.n_quantile == len(c[::stride])
-    np.testing.assert_allclose([d.q05, d.q50, d.q95], np.quantile(c[::stride].astype(np.float64), [0.05, 0.5, 0.95]))
-    assert d.mean == pytest.approx(c.mean(dtype=np.float64), rel=1e-6)  # the mean is over all states
+def test_a_different_seed_holds_out_different_episodes(tmp_path):
+    path, _, _ = build(tmp_path, n_reward=10, n_safe=10)
+    a = fit_store(FitConfig(store=path, seed=0)).separation[0].quantiles
+    b = fit_store(FitConfig(store=path, seed=0)).separation[0].quantiles
+    c = fit_store(FitConfig(store=path, seed=3)).separation[0].quantiles
+    assert a == b and a != c
+
+
+def test_held_out_sample_is_a_stride_beyond_the_cap(tmp_path):
+    path, _, _ = build(tmp_path, n_reward=10, n_safe=10)
+    rep = fit_store(FitConfig(store=path, holdout_sample=7))
+    assert rep.holdout["split"]["reward"]["evaluated_states"] == 7
+    full = fit_store(FitConfig(store=path)).holdout["split"]["reward"]
+    assert full["evaluated_states"] == full["held_out_states"] > 7
 
 
 def test_identical_experts_warn_that_the_sets_do_not_separate(tmp_path):
@@ -89,12 +120,63 @@ def test_identical_experts_warn_that_the_sets_do_not_separate(tmp_path):
     path = write_store(tmp_path / "same", [array_source("a@v1", eps)], [array_source("b@v1", eps)])
     rep = fit_store(FitConfig(store=path))
     assert not rep.separated
-    assert "do not separate" in rep.warning and "reward 0.0%" in rep.warning
-    assert rep.warning.endswith("or try --normalize standard")
-    assert all(d.q05 == d.q95 == d.mean == 0.5 for d in rep.sets)
+    sep = rep.separation[0]
+    # the same states in both sets (each split on its own, so the fit parts differ slightly)
+    assert abs(sep.auc - 0.5) < 0.1 and sep.spread < 0.02
+    assert all(abs(q["q50"] - 0.5) < 0.01 for q in sep.quantiles.values())
+    assert "do not separate under the paper kernel: held-out AUC" in rep.warning
+    assert "too little to guide" in rep.warning and "--compare" in rep.warning
+    assert rep.warning.endswith("or try --normalize standard, or check that the two experts behave differently")
     # Already normalised: the warning does not suggest the option in use.
-    rep = fit_store(FitConfig(store=path, normalize="standard"))
+    rep = fit_store(FitConfig(store=path, normalize="standard", compare=True))
     assert "do not separate" in rep.warning and "--normalize" not in rep.warning
+    assert "--compare" not in rep.warning and [s.kernel for s in rep.separation] == ["paper", "knn", "classifier"]
+
+
+def test_a_kernel_that_ranks_but_barely_varies_is_warned_about(tmp_path):
+    """One narrow dimension tells the sets apart, two wide ones do not: the paper formula ranks
+    the states perfectly (its log-ratio is linear in the narrow one) but the sets' spread
+    (msd ≈ 200) squeezes CoR to 0.5 ± 0.01; a classifier spreads it over (0, 1)."""
+    rng = np.random.default_rng(1)
+    nuisance = rng.normal(0, 10, (40, 3)) * [0, 1, 1]   # every episode, both sets: equal msd
+
+    def eps(shift):
+        return [(nuisance + rng.normal(shift, 0.1, (40, 3)) * [1, 0, 0], np.zeros((40, 1)))
+                for _ in range(5)]
+
+    path = write_store(tmp_path / "w", [array_source("a@v1", eps(1.0))], [array_source("b@v1", eps(-1.0))])
+    rep = fit_store(FitConfig(store=path, compare=True, epochs=40))
+    paper, knn, clf = rep.separation
+    assert paper.auc > 0.95 and paper.spread < 0.05 and not paper.separated
+    assert len(paper.problems) == 1 and "too little to guide" in paper.problems[0]
+    assert clf.separated and clf.spread > 0.9
+    assert "The classifier kernel does" in rep.warning and rep.warning.endswith("--kernel classifier")
+
+
+def test_fit_report_json_schema(tmp_path):
+    path, _, _ = build(tmp_path)
+    d = json.loads(json.dumps(fit_store(FitConfig(store=path, kernel="knn", k=2, compare=True)).to_dict()))
+    assert set(d) == {"schema", "store", "content_hash", "alpha", "normalize", "msd_reward", "msd_safe",
+                      "mean_distance", "kernel", "holdout", "lambda_r", "lambda_c", "expert_per_step",
+                      "separation", "separated", "warning", "thresholds"}
+    assert d["schema"] == "corkit-fit/2" and d["thresholds"] == {"min_auc": 0.75, "min_spread": 0.25}
+    assert set(d["kernel"]) == {"name", "params", "files", "info"}
+    assert d["kernel"]["params"] == {"k": 2, "index": "flat", "nprobe": None, "ef_search": None}
+    assert set(d["holdout"]) == {"fraction", "seed", "sample", "split"}
+    for s in ("reward", "safe"):
+        assert set(d["holdout"]["split"][s]) == {"unit", "fit_episodes", "held_out_episodes", "fit_states",
+                                                 "held_out_states", "evaluated_states"}
+        assert set(d["expert_per_step"][s]) == {"reward", "cost"}
+    assert [s["kernel"] for s in d["separation"]] == ["knn", "paper", "classifier"]
+    for sep in d["separation"]:
+        assert set(sep) == {"kernel", "params", "auc", "quantiles", "spread", "shaping_range", "separated",
+                            "problems", "fit_seconds"}
+        assert set(sep["shaping_range"]) == {"reward", "cost"} and 0 <= sep["auc"] <= 1
+        for q in sep["quantiles"].values():
+            assert set(q) == {"q05", "q25", "q50", "q75", "q95", "mean", "own_side"}
+            assert all(isinstance(v, float) for v in q.values())
+        assert isinstance(sep["separated"], bool) and isinstance(sep["problems"], list)
+    assert d["separated"] == d["separation"][0]["separated"]
 
 
 def test_standard_normalisation(tmp_path):
@@ -122,6 +204,8 @@ def test_fit_bad_input_writes_nothing(tmp_path):
     for cfg, msg in [(FitConfig(store=path, alpha=0.0), "alpha must be a finite number > 0"),
                      (FitConfig(store=path, alpha=float("nan")), "alpha"),
                      (FitConfig(store=path, normalize="minmax"), "unknown --normalize 'minmax'"),
+                     (FitConfig(store=path, holdout=0.0), "--holdout must be between 0 and 1"),
+                     (FitConfig(store=path, lambda_r=-1.0), "--lambda-r must be a finite number >= 0"),
                      (FitConfig(store=tmp_path / "none"), "no store at")]:
         with pytest.raises(CorkitError, match=msg):
             fit_store(cfg)
