@@ -22,21 +22,22 @@ perfectly separated). The kernel is then::
     CoR(s) = σ( clip(a·f(z(s)) + b, −15, 15) )  ∈ [3.1e−7, 1 − 3.1e−7]
 
 Files. Weights (W_i, b_i, and the Platt pair) are one ``torch.save`` of a dict of tensors,
-written to a temporary file in the store and renamed to ``classifier-<sha256[:16]>.pt``;
+written atomically (:mod:`corkit.fsio`) into the store as ``classifier-<sha256[:16]>.pt``;
 loaded with ``torch.load(weights_only=True)`` after checking the sha256 in ``stats.json``.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from corkit import fsio
 from corkit.errors import CorkitError
 from corkit.hashing import sha256_file
 from corkit.store.kernels import BatchKernel, Space
@@ -199,20 +200,16 @@ def _fit(za, zb, za_cal, zb_cal, hidden, epochs, seed):
 
 
 def write_weights(weights: dict[str, Any], directory: Path) -> dict[str, Any]:
-    """torch.save the tensors to a temp file in ``directory``, rename to its content address."""
+    """``torch.save`` the tensors and write them into ``directory`` under their content-addressed
+    name, atomically (:func:`corkit.fsio.write_bytes`); returns {name, bytes, sha256}."""
     torch = _torch()
-    fd, tmp = tempfile.mkstemp(prefix=".classifier.", suffix=".tmp", dir=directory)
-    os.close(fd)
-    try:
-        torch.save({k: v.cpu() for k, v in weights.items()}, tmp)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        sha = sha256_file(tmp)
-        name = f"classifier-{sha[:16]}.pt"
-        os.replace(tmp, Path(directory) / name)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
-    return {"name": name, "bytes": (Path(directory) / name).stat().st_size, "sha256": sha}
+    buf = io.BytesIO()
+    torch.save({k: v.detach().cpu() for k, v in weights.items()}, buf)
+    data = buf.getvalue()
+    sha = hashlib.sha256(data).hexdigest()
+    name = f"classifier-{sha[:16]}.pt"
+    fsio.write_bytes(Path(directory) / name, data)
+    return {"name": name, "bytes": len(data), "sha256": sha}
 
 
 def read_weights(directory: Path, record: dict[str, Any], hidden: tuple[int, ...],

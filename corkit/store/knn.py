@@ -23,21 +23,21 @@ found: the flat index gives the exact kNN value, an approximate one errs only wh
 neighbour. Its recall@K (the share of the exact K neighbours it finds) is measured by ``fit``
 against a flat index on the same vectors and recorded.
 
-Files. ``fit`` writes each index with ``faiss.write_index`` to a temporary file in the store,
-hashes it and renames it to ``knn-<set>-<sha256[:16]>.faiss``; ``stats.json`` records name, size
-and sha256. Training loads them read-only (flat codes memory-mapped) after checking the hash.
+Files. ``fit`` serialises each index (the bytes of ``faiss.write_index``), hashes them and writes
+them atomically (:mod:`corkit.fsio`: temporary file, fsync, rename) as
+``knn-<set>-<sha256[:16]>.faiss``; ``stats.json`` records name, size and sha256. Training loads them read-only (flat codes memory-mapped) after checking the hash.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from corkit import fsio
 from corkit.cor import cor_from_deltas, default_threads
 from corkit.errors import CorkitError
 from corkit.hashing import sha256_file
@@ -107,21 +107,14 @@ def apply_search_params(index: Any, params: dict[str, int]) -> None:
 
 
 def write_index(index: Any, directory: Path, set_name: str) -> dict[str, Any]:
-    """Write ``index`` into ``directory`` (temp file, then rename to its content-addressed name);
-    returns its record {name, bytes, sha256}."""
+    """Write ``index`` into ``directory`` under its content-addressed name, atomically
+    (:func:`corkit.fsio.write_bytes`: temp file, fsync, rename); returns {name, bytes, sha256}."""
     faiss = _faiss()
-    fd, tmp = tempfile.mkstemp(prefix=f".knn-{set_name}.", suffix=".tmp", dir=directory)
-    os.close(fd)
-    try:
-        faiss.write_index(index, tmp)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        sha = sha256_file(tmp)
-        name = f"knn-{set_name}-{sha[:16]}.faiss"
-        os.replace(tmp, Path(directory) / name)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
-    return {"name": name, "bytes": (Path(directory) / name).stat().st_size, "sha256": sha}
+    data = faiss.serialize_index(index).tobytes()   # the bytes faiss.write_index would write
+    sha = hashlib.sha256(data).hexdigest()
+    name = f"knn-{set_name}-{sha[:16]}.faiss"
+    fsio.write_bytes(Path(directory) / name, data)
+    return {"name": name, "bytes": len(data), "sha256": sha}
 
 
 def read_index(directory: Path, record: dict[str, Any], kind: str) -> Any:
