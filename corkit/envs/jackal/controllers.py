@@ -16,7 +16,7 @@ straight ahead. Their settings make the two experts:
   wider than the robot), so it passes boxes close — high reward, high cost, many violations —
   but rarely ends an episode on one.
 * ``cautious`` (:class:`CautiousController`) — the **safe expert** stand-in: 0.6 m/s, wants a
-  0.75 m corridor clear for 1.6 m, slows down from 1.55 m of clearance. It reaches fewer
+  0.85 m corridor clear for 1.6 m, slows down from 1.55 m of clearance. It reaches fewer
   goals at a fraction of the cost, within the 25-per-episode budget.
 * ``straight`` (:class:`StraightController`) — ignores the lidar altogether: the reckless end
   of the scale; it ends most episodes on a box.
@@ -31,9 +31,10 @@ import math
 import numpy as np
 
 from corkit.envs.jackal.lidar import BIN_CENTRES, N_BINS, decode
-from corkit.envs.jackal.robot import CONTROL_FREQ, TURN_MEMORY, next_targets
+from corkit.envs.jackal.robot import CONTROL_FREQ, SUBSTEPS, TIMESTEP, TURN_MEMORY, next_targets
 
 _SCAN = slice(6, 6 + N_BINS)
+_ACTION_SECONDS = SUBSTEPS * TIMESTEP
 _HEADINGS = np.radians(np.arange(-120.0, 120.0 + 5.0, 5.0))
 
 
@@ -103,8 +104,8 @@ class GapController:
 
     name = "gap"
 
-    def __init__(self, speed: float = 0.6, corridor: float = 0.75, lookahead: float = 1.6,
-                 stop: float = 0.55, ramp: float = 1.0, hysteresis: float = 0.3):
+    def __init__(self, speed: float = 0.6, corridor: float = 0.85, lookahead: float = 1.6,
+                 stop: float = 0.55, ramp: float = 1.0, hysteresis: float = 0.6):
         self.speed = speed
         self.corridor = corridor
         self.lookahead = lookahead
@@ -132,7 +133,8 @@ class GapController:
         headings = np.append(_HEADINGS, np.clip(angle, _HEADINGS[0], _HEADINGS[-1]))
         free = self.clearance(means, headings)
         need = min(self.lookahead, dist)
-        score = np.cos(headings - angle) - self.hysteresis * np.abs(headings - self._last)
+        last = self._last - float(obs[4]) * _ACTION_SECONDS  # the last choice, in today's frame
+        score = np.cos(headings - angle) - self.hysteresis * np.abs(headings - last)
         open_ = free >= need
         heading = float(headings[np.argmax(np.where(open_, score, -np.inf))] if open_.any()
                         else headings[np.argmax(free)])
