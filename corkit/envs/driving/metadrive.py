@@ -133,8 +133,9 @@ class MetaDriveSafeEnv(gym.Env):
             "traffic_density": float(traffic_density), "accident_prob": float(accident_prob),
             "horizon": int(horizon), "map": map, "use_render": False, "log_level": logging.ERROR,
         })
-        shape = self.md.observation_space.shape
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(int(np.prod(shape)),), dtype=np.float32)
+        space = self.md.observation_space
+        self.observation_space = gym.spaces.Box(np.asarray(space.low, np.float32).reshape(-1),
+                                                np.asarray(space.high, np.float32).reshape(-1), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._spawn: tuple[np.ndarray, float] | None = None
 
