@@ -8,8 +8,8 @@ a logit; ``hidden = ()`` is logistic regression, ``(64, 64)`` (the default) an M
 Training. Reward-set states are labelled 1, safe-set states 0; each *set* carries half of the
 loss (weights 1/(2 n_A) and 1/(2 n_B)), so the fitted probability assumes equal priors — CoR =
 0.5 means "as likely either expert", as in the paper's formula. AdamW (lr 1e-3, weight decay
-1e-4), minibatches of 1024, ``epochs`` passes over at most 100 000 training states per set
-(a regular stride beyond). Seeded: initialisation and batch order come from ``seed``. Training
+1e-4; logistic regression: lr 1e-2 from zero weights, a convex problem), minibatches of 1024, ``epochs`` passes (more for a small store: at least 500 batches) over
+at most 100 000 training states per set (a regular stride beyond). Seeded: initialisation and batch order come from ``seed``. Training
 runs on one torch thread (restored afterwards): a net this small gains nothing from more, and on
 a shared 2-CPU machine two threads measured 10× slower than one.
 
@@ -44,9 +44,11 @@ from corkit.store.kernels import BatchKernel, Space
 
 LOGIT_CLIP = 15.0
 LR = 1e-3
+LR_LOGISTIC = 1e-2
 WEIGHT_DECAY = 1e-4
 BATCH = 1024
 MAX_TRAIN_PER_SET = 100_000
+MIN_STEPS = 500              # small stores get more passes, so that they see this many batches
 CALIBRATION_FRACTION = 0.2
 
 
@@ -57,8 +59,11 @@ def _torch():
 
 
 def init_weights(dim: int, hidden: tuple[int, ...], seed: int) -> dict[str, Any]:
-    """PyTorch's default Linear init (U(±1/sqrt(fan_in))), from a seeded generator."""
+    """PyTorch's default Linear init (U(±1/sqrt(fan_in))), from a seeded generator; zeros for
+    logistic regression."""
     torch = _torch()
+    if not hidden:
+        return {"w0": torch.zeros((1, dim)), "b0": torch.zeros((1,))}
     g = torch.Generator().manual_seed(int(seed))
     widths = [dim, *hidden, 1]
     w: dict[str, Any] = {}
@@ -170,10 +175,11 @@ def _fit(za, zb, za_cal, zb_cal, hidden, epochs, seed):
     sw = torch.cat([torch.full((len(za),), 0.5 / len(za)), torch.full((len(zb),), 0.5 / len(zb))])
     weights = init_weights(x.shape[1], hidden, seed)
     params = [v.requires_grad_() for v in weights.values()]
-    opt = torch.optim.AdamW(params, lr=LR, weight_decay=WEIGHT_DECAY)
+    opt = torch.optim.AdamW(params, lr=LR if hidden else LR_LOGISTIC, weight_decay=WEIGHT_DECAY)
     g = torch.Generator().manual_seed(int(rng.integers(2**31)))
     n = x.shape[0]
-    for _ in range(epochs):
+    per_epoch = -(-n // BATCH)
+    for _ in range(max(epochs, -(-MIN_STEPS // per_epoch))):
         order = torch.randperm(n, generator=g)
         for i in range(0, n, BATCH):
             idx = order[i:i + BATCH]
@@ -265,7 +271,9 @@ class ClassifierKernel(BatchKernel):
         torch = _torch()
         net, _, _ = self._consts(z.device)
         with torch.no_grad():
-            u = logits(net, z).mul_(self.a).add_(self.b).clamp_(-LOGIT_CLIP, LOGIT_CLIP)
+            u = logits(net, z).mul_(self.a).add_(self.b)
+            # a state so large that z overflows gives inf − inf = NaN: no information, CoR 0.5
+            u = torch.nan_to_num(u, nan=0.0).clamp_(-LOGIT_CLIP, LOGIT_CLIP)
             return torch.sigmoid(u)
 
     def _numpy_chunk(self, x: np.ndarray) -> np.ndarray:
