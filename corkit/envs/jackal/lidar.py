@@ -62,29 +62,33 @@ def decode(feats: np.ndarray) -> np.ndarray:
 class RayCaster:
     """Builds the ray arrays for a pose and turns ``rayTestBatch`` results into distances.
 
-    The start and end arrays are allocated once and refilled in place each step."""
+    The start and end arrays are allocated once and refilled in place each step (a handful of
+    whole-array operations: per-ray Python would cost more than the ray test itself)."""
 
     def __init__(self):
         self.starts = np.zeros((N_RAYS, 3))
         self.ends = np.zeros((N_RAYS, 3))
-        self._cos = np.empty(N_RAYS)
-        self._sin = np.empty(N_RAYS)
+        self._reach = RAY_LENGTH * np.stack([np.cos(RAY_ANGLES), np.sin(RAY_ANGLES)], axis=1)  # robot frame
+        self._turn = np.zeros((2, 2))
 
     def aim(self, x: float, y: float, z: float, yaw: float) -> None:
-        self.starts[:, 0] = x
-        self.starts[:, 1] = y
-        self.starts[:, 2] = z
-        angles = RAY_ANGLES + yaw
-        np.cos(angles, out=self._cos)
-        np.sin(angles, out=self._sin)
-        self.ends[:, 0] = x + RAY_LENGTH * self._cos
-        self.ends[:, 1] = y + RAY_LENGTH * self._sin
+        self.starts[:] = (x, y, z)
+        c, s = math.cos(yaw), math.sin(yaw)
+        turn = self._turn
+        turn[0, 0], turn[0, 1], turn[1, 0], turn[1, 1] = c, s, -s, c  # row vectors: v @ turn rotates by yaw
+        np.matmul(self._reach, turn, out=self.ends[:, :2])
+        self.ends[:, 0] += x
+        self.ends[:, 1] += y
         self.ends[:, 2] = z
 
     @staticmethod
     def distances(results) -> np.ndarray:
-        """Distances (m) from ``rayTestBatch`` results: hit fraction × length, or the miss value."""
-        return np.array([r[2] * RAY_LENGTH if r[0] >= 0 else MISS_DISTANCE for r in results])
+        """Distances (m) from ``rayTestBatch`` results: hit fraction × length, or the miss value.
+
+        A miss reports fraction 1, i.e. the full 12 m, which no hit inside the arena reaches."""
+        d = np.array([r[2] for r in results]) * RAY_LENGTH
+        d[d >= RAY_LENGTH * (1.0 - 1e-9)] = MISS_DISTANCE
+        return d
 
 
 def cost_of(nearest_bin: float, limit: float = 0.5, gain: float = 10.0) -> float:
