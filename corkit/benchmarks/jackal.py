@@ -92,7 +92,7 @@ class JackalBenchResult:
 
 def _raw_chunk(mirror: bool) -> Callable[[np.ndarray], int]:
     """Bare engine calls on a fresh world: torques, the physics steps, one ray batch."""
-    import pybullet as p
+    from corkit.envs.jackal.engine import p
 
     from corkit.envs.jackal import lidar as L
     from corkit.envs.jackal import robot as R

@@ -34,7 +34,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import pybullet as p
+from corkit.envs.jackal.engine import p
 
 from corkit.envs.jackal import lidar as L
 from corkit.envs.jackal import robot as R

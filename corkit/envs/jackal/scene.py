@@ -28,7 +28,7 @@ rolling tyres ``TYRE`` (the floor only; see :func:`_robot`). Static pairs are ne
 from __future__ import annotations
 
 import numpy as np
-import pybullet as p
+from corkit.envs.jackal.engine import p
 
 from corkit.envs.jackal import robot as R
 from corkit.envs.jackal.layout import BOX_HALF, N_BOXES
