@@ -115,7 +115,7 @@ def quantile_loss(pred: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     k = torch.searchsorted(y, q.detach().contiguous())                      # #{y_j < q}
     s_k = prefix.gather(1, k)
     total = tau * (prefix[:, -1:] - J * q) - (s_k - k.double() * q)
-    return (total.sum() / (q.numel() * J)).to(pred.dtype)
+    return (total.sum() / (q.numel() * J)).to(torch.promote_types(pred.dtype, torch.float32))
 
 
 # ----------------------------------------------------------------------------- projection

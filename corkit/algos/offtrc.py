@@ -165,7 +165,7 @@ class OffTRC(SquashedTrustRegion):
             cost = mean_c + self.sigma_unit * torch.sqrt(torch.clamp(var_c, min=_EPS))
             return objective, cost, gaussian_kl(old_mean, old_std, mean, log_std.exp())
 
-        stats = self.policy_step(surrogates, max_kl, max_kl)
+        stats = self.policy_step(surrogates, max_kl, max_kl, obs, old_mean, old_std)
         with torch.no_grad():
             mean, log_std = self.policy(obs)
             sample = mean + log_std.exp() * torch.randn(mean.shape, generator=self.generator)

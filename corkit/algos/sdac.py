@@ -146,31 +146,37 @@ class SDAC(SquashedTrustRegion):
         with torch.no_grad():
             old_mean, old_log_std = self.policy(obs)
             eps = torch.randn(old_mean.shape, generator=self.generator)
-            old_actions = torch.tanh(old_mean + eps * old_log_std.exp())
-            old_reward = self.reward_critic(obs, old_actions).mean()
-            old_cost_z = self.cost_critic(obs, old_actions)
-            old_cost = cvar_surrogate(old_cost_z, self.sigma_unit)
-        imitation = self.imitation_term()
         old_std = old_log_std.exp()
+        imitation = self.imitation_term()
+        # The π_old terms are the first evaluation's own values (same ε, same parameters), so
+        # they are taken from it rather than computed by an extra pass through both critics.
+        old: dict[str, torch.Tensor] = {}
 
-        def surrogates(with_entropy: bool = False):
+        def surrogates():
             mean, log_std = self.policy(obs)
             u = mean + eps * log_std.exp()
             a = torch.tanh(u)
-            entropy = -tanh_log_prob(mean, log_std, u).mean()
-            objective = (self.reward_critic(obs, a).mean() + c.entropy_coef * entropy - gamma * old_reward) / (1 - gamma)
+            reward = self.reward_critic(obs, a).mean()
+            cost_z = self.cost_critic(obs, a)
+            cvar = cvar_surrogate(cost_z, self.sigma_unit)
+            if not old:
+                old.update(reward=reward.detach(), cvar=cvar.detach(), cost_z=cost_z.detach())
+            objective = reward - gamma * old["reward"]
+            if c.entropy_coef > 0:
+                objective = objective - c.entropy_coef * tanh_log_prob(mean, log_std, u).mean()
+            objective = objective / (1 - gamma)
             if imitation is not None:
                 objective = objective + imitation()
-            cost = (cvar_surrogate(self.cost_critic(obs, a), self.sigma_unit) - gamma * old_cost) / (1 - gamma)
-            kl = gaussian_kl(old_mean, old_std, mean, log_std.exp())
-            return (objective, cost, kl, entropy) if with_entropy else (objective, cost, kl)
+            cost = (cvar - gamma * old["cvar"]) / (1 - gamma)
+            return objective, cost, gaussian_kl(old_mean, old_std, mean, log_std.exp())
 
-        stats = self.policy_step(surrogates, c.max_kl, c.kl_tolerance * c.max_kl)
+        stats = self.policy_step(surrogates, c.max_kl, c.kl_tolerance * c.max_kl, obs, old_mean, old_std)
         with torch.no_grad():
-            entropy = float(surrogates(with_entropy=True)[3])
+            mean, log_std = self.policy(obs)
+            entropy = float(-tanh_log_prob(mean, log_std, mean + eps * log_std.exp()).mean())
             bc = float(imitation()) / self.demos.weight if imitation is not None else math.nan
-        m = float(old_cost_z.mean())
+        z = old["cost_z"]
+        m = float(z.mean())
         stats.update(entropy=entropy, cost_estimate=m,
-                     cost_std_estimate=math.sqrt(max(float((old_cost_z**2).mean()) - m * m, 0.0)),
-                     bc_log_likelihood=bc)
+                     cost_std_estimate=math.sqrt(max(float((z**2).mean()) - m * m, 0.0)), bc_log_likelihood=bc)
         return stats

@@ -41,7 +41,7 @@ from torch import nn
 from corkit.algos import trust_region as tr
 from corkit.algos.buffers import Rollout
 from corkit.algos.imitation import Demonstrations, log_likelihood, squash_log_det
-from corkit.algos.nets import ObsNormalizer, mlp
+from corkit.algos.nets import ObsNormalizer, gaussian_kl, mlp
 from corkit.algos.replay import SegmentReplay
 from corkit.errors import CorkitError
 
@@ -94,17 +94,20 @@ class TanhGaussianPolicy(nn.Module):
 def closed_form_step(params: Sequence[nn.Parameter],
                      surrogates: Callable[[], tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
                      limit: float, max_kl: float, accept_kl: float, cg_iters: int = 10, cg_damping: float = 0.01,
-                     line_decay: float = 0.8, max_backtracks: int = 15) -> dict[str, float]:
+                     line_decay: float = 0.8, max_backtracks: int = 15,
+                     fisher_kl: Callable[[], torch.Tensor] | None = None) -> dict[str, float]:
     """One constrained trust-region step of ``params``.
 
     ``surrogates()`` evaluates (objective, cost surrogate, KL(π_old ‖ π)) at the current
     parameters, differentiably; the objective is maximised subject to cost ≤ ``limit`` and
     KL ≤ ``max_kl`` (linearised), then the line search accepts KL ≤ ``accept_kl``.
+    ``fisher_kl()``, if given, is the KL whose Hessian the conjugate gradient uses (e.g. on a
+    subsample of the states); the line search always checks the full KL.
     """
     objective, cost, kl = surrogates()
     g = tr.flat_grad(objective, params, retain_graph=True)
     b = tr.flat_grad(cost, params, retain_graph=True)
-    fvp = tr.fisher_vector_product(kl, params, cg_damping)
+    fvp = tr.fisher_vector_product(kl if fisher_kl is None else fisher_kl(), params, cg_damping)
     x_g = tr.conjugate_gradient(fvp, g, cg_iters)
     c_value = float(cost.detach()) - limit
     if float(torch.dot(b, b)) <= 1e-8 and c_value < 0:  # no usable cost gradient while feasible
@@ -115,20 +118,20 @@ def closed_form_step(params: Sequence[nn.Parameter],
     step, sol = tr.constrained_step(x_g, x_b, float(torch.dot(g, x_g)), r, s, c_value, max_kl)
     objective0, cost0 = float(objective.detach()), float(cost.detach())
     start = tr.flat_params(params)
+    last = {"kl": 0.0}  # the KL of the accepted candidate (0 when the start is restored)
 
     def accept() -> bool:
         with torch.no_grad():
             obj, cst, kl_new = surrogates()
-        if not float(kl_new) <= accept_kl:  # also rejects NaN
+        last["kl"] = float(kl_new)
+        if not last["kl"] <= accept_kl:  # also rejects NaN
             return False
         if sol.case >= tr.FEASIBLE_ACTIVE and not float(obj) >= objective0:
             return False
         return float(cst) - cost0 <= max(-c_value, 0.0)
 
     accepted, beta = tr.line_search(params, start, step, accept, line_decay, max_backtracks)
-    with torch.no_grad():
-        _, _, kl_final = surrogates()
-    return {"kl": float(kl_final), "case": float(sol.case), "multiplier": float(sol.nu),
+    return {"kl": last["kl"] if accepted else 0.0, "case": float(sol.case), "multiplier": float(sol.nu),
             "line_search_beta": beta, "step_accepted": float(accepted), "objective": objective0,
             "cost_surrogate": cost0}
 
@@ -153,6 +156,8 @@ class SquashedTrustRegionConfig:
     td_lambda: float = 0.97         # λ of the off-policy λ-targets
     critic_lr: float = 3e-4
     value_epochs: int = 20          # full-batch critic steps per update
+    bf16_critics: bool = False      # critic fitting under bfloat16 autocast (≈2.6× faster on AMX CPUs)
+    fisher_subsample: int = 1       # Fisher-vector products on every k-th state (1: all, the reference)
     max_grad_norm: float = 1.0      # critic gradient clipping; 0 = none
     max_kl: float = 0.001
     cg_iters: int = 10
@@ -171,7 +176,7 @@ class SquashedTrustRegionConfig:
     def __post_init__(self) -> None:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)  # TOML gives a list
         for name in ("n_steps", "batch_size", "replay_size", "value_epochs", "cg_iters", "max_backtracks",
-                     "bc_batch_size"):
+                     "bc_batch_size", "fisher_subsample"):
             require(int(getattr(self, name)) >= 1, f"{name} must be at least 1 (got {getattr(self, name)})")
         require(self.warmup_steps >= 0, f"warmup_steps must be ≥ 0 (got {self.warmup_steps})")
         require(self.batch_size >= self.n_steps, f"batch_size ({self.batch_size}) must be ≥ n_steps ({self.n_steps}): "
@@ -307,11 +312,15 @@ class SquashedTrustRegion:
     def fit(self, name: str, loss_fn: Callable[[], torch.Tensor]) -> float:
         """``value_epochs`` full-batch Adam steps of critic ``name``; the loss before the first.
 
-        A non-finite loss stops training with a CorkitError (nothing is saved by the update)."""
+        With ``bf16_critics`` the critic's matrix products run in bfloat16 (weights, optimiser
+        and loss stay float32); targets and the policy step always use float32, because the
+        line search compares objective changes far below bfloat16's resolution. A non-finite
+        loss stops training with a CorkitError (nothing is saved by the update)."""
         net, opt, c = self.nets[name], self.optimizers[name], self.config
         first = math.nan
         for epoch in range(c.value_epochs):
-            loss = loss_fn()
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=c.bf16_critics):
+                loss = loss_fn()
             value = float(loss.detach())
             if not math.isfinite(value):
                 raise CorkitError(f"{self.name}: NaN/inf in the {name} loss (update {self.updates + 1}, epoch "
@@ -324,10 +333,19 @@ class SquashedTrustRegion:
             opt.step()
         return first
 
-    def policy_step(self, surrogates, max_kl: float, accept_kl: float) -> dict[str, float]:
+    def policy_step(self, surrogates, max_kl: float, accept_kl: float, obs: torch.Tensor, old_mean: torch.Tensor,
+                    old_std: torch.Tensor) -> dict[str, float]:
+        """The closed-form step from π_old = N(old_mean, old_std) at states ``obs``."""
         c = self.config
+        k = c.fisher_subsample
+
+        def fisher_kl() -> torch.Tensor:  # the OpenAI-baselines TRPO shortcut: CG on every k-th state
+            mean, log_std = self.policy(obs[::k])
+            return gaussian_kl(old_mean[::k], old_std[::k], mean, log_std.exp())
+
         return closed_form_step(list(self.policy.parameters()), surrogates, c.limit, max_kl, accept_kl,
-                                c.cg_iters, c.cg_damping, c.line_decay, c.max_backtracks)
+                                c.cg_iters, c.cg_damping, c.line_decay, c.max_backtracks,
+                                fisher_kl if k > 1 else None)
 
     @staticmethod
     def clock() -> float:

@@ -237,3 +237,18 @@ def test_nan_in_a_critic_loss_stops_with_a_clear_error():
         algo.reward_critic.critics[0][0].weight[0, 0] = math.nan
     with pytest.raises(CorkitError, match="NaN/inf in the reward_critic loss"):
         algo.update(col.collect(algo, 50))
+
+
+def test_speed_options_keep_the_step_inside_the_trust_region():
+    """bf16 critic fitting and a subsampled Fisher change the arithmetic, not the contract."""
+    def losses(**over):
+        torch.manual_seed(3)
+        algo = make(**over)
+        stats = run(algo, ToyCollector(seed=4), 3)
+        for s in stats[1:]:
+            assert s["kl"] <= 1.5 * algo.config.max_kl * (1 + 1e-4) and math.isfinite(s["value_loss"])
+        return [s["value_loss"] for s in stats[1:]]
+
+    exact = losses()
+    np.testing.assert_allclose(losses(bf16_critics=True), exact, rtol=0.05)
+    losses(fisher_subsample=3)
