@@ -10,7 +10,6 @@ network is saved by registering it there.
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -138,55 +137,10 @@ class OnPolicyAlgorithm:
     # --------------------------------------------------------- trust region
     def trust_region_step(self, obs: torch.Tensor, actions: torch.Tensor, adv: torch.Tensor,
                           cost_surrogate: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict:
-        """One TRPO (``cost_surrogate`` None) or CPO/TRC step of the policy.
-
-        ``cost_surrogate(ratio)`` maps the probability ratios π/π_old to the scalar cost
-        estimate the constraint ``≤ limit`` is written on (linear in the ratio for CPO,
-        mean + σ·std for TRC). Returns the step's statistics.
-        """
+        """One TRPO / CPO / TRC step of the policy (:func:`corkit.algos.trust_region.policy_step`)."""
         c: TrustRegionConfig = self.config  # type: ignore[assignment]
-        params = list(self.policy.parameters())
-        change = PolicyChange(self.policy, obs, actions)
-
-        def surrogates():
-            ratio, kl = change()
-            cost = cost_surrogate(ratio) if cost_surrogate is not None else None
-            return (ratio * adv).mean(), cost, kl
-
-        objective, cost, kl = surrogates()
-        g = tr.flat_grad(objective, params, retain_graph=True)
-        fvp = tr.fisher_vector_product(kl, params, c.cg_damping)
-        x_g = tr.conjugate_gradient(fvp, g, c.cg_iters)
-        q = float(torch.dot(g, x_g))  # g, x_g carry no graph
-        stats = {"nu": math.nan, "case": math.nan, "cost_surrogate": math.nan}
-        if cost is None:
-            step, case, c_value = tr.trpo_step(x_g, q, c.max_kl), tr.FEASIBLE_INACTIVE, -math.inf
-        else:
-            b = tr.flat_grad(cost, params, retain_graph=True)
-            x_b = tr.conjugate_gradient(fvp, b, c.cg_iters)
-            c_value = float(cost.detach()) - c.limit
-            step, sol = tr.constrained_step(x_g, x_b, q, float(torch.dot(g, x_b)),
-                                            float(torch.dot(b, x_b)), c_value, c.max_kl)
-            case = sol.case
-            stats.update(nu=sol.nu, case=float(case), cost_surrogate=float(cost.detach()))
-        start = tr.flat_params(params)
-        objective0 = float(objective.detach())
-        cost0 = float(cost.detach()) if cost is not None else 0.0
-
-        def accept() -> bool:
-            with torch.no_grad():
-                obj, cst, kl_new = surrogates()
-            if not float(kl_new) <= c.max_kl:  # also rejects NaN
-                return False
-            if case >= tr.FEASIBLE_ACTIVE and not float(obj) > objective0:
-                return False
-            return cst is None or float(cst) - cost0 <= max(-c_value, 0.0)
-
-        accepted, beta = tr.line_search(params, start, step, accept, c.line_decay, c.max_backtracks)
-        kl_final, entropy = change.kl_and_entropy()
-        stats.update(kl=kl_final, entropy=entropy, line_search_beta=beta, step_accepted=float(accepted),
-                     objective=objective0)
-        return stats
+        return tr.policy_step(PolicyChange(self.policy, obs, actions), adv, c.limit, tr.StepSettings(
+            c.max_kl, c.cg_iters, c.cg_damping, c.line_decay, c.max_backtracks), cost_surrogate)
 
     # ----------------------------------------------------------- persistence
     def extra_state(self) -> dict:

@@ -19,8 +19,10 @@ the next episode; the last step of the rollout bootstraps with V(next_obs) as we
 estimator of the variance of the discounted cost sum (Kim & Oh 2022): with S = V² + Var the
 square-value, its TD error is (c + γV'_c)² + γ²Var' − V_c² − Var, traced with (γλ)².
 
-Off-policy algorithms (SAC, WCSAC, OffTRC, SDAC) get the same ``Rollout`` from the trainer
-and push it into their own :class:`ReplayBuffer`, a ring buffer of flat transitions.
+Off-policy algorithms (SAC-Lag, WCSAC, OffTRC, SDAC) get the same ``Rollout`` every
+``n_steps`` collected steps — with ``extras`` holding what their ``explore`` returned beside
+each action (pre-tanh sample, behaviour log-prob) — and append it to their own
+:class:`corkit.algos.replay.SegmentReplay`.
 """
 
 from __future__ import annotations
@@ -28,7 +30,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminated: np.ndarray,
@@ -101,73 +102,34 @@ class RolloutBuffer:
         self.costs = np.zeros((self.T, self.N), np.float64)
         self.terminated = np.zeros((self.T, self.N), bool)
         self.dones = np.zeros((self.T, self.N), bool)
+        self.extras: dict[str, np.ndarray] = {}  # allocated at the first step that brings them
         self.pos = 0
 
     @property
     def full(self) -> bool:
         return self.pos >= self.T
 
-    def add(self, obs, actions, rewards, costs, terminated, dones, next_obs) -> None:
+    def add(self, obs, actions, rewards, costs, terminated, dones, next_obs,
+            extras: dict[str, np.ndarray] | None = None) -> None:
         if self.full:
             raise RuntimeError("rollout buffer is full; call rollout() and reset()")
         t = self.pos
         self.obs[t], self.actions[t], self.next_obs[t] = obs, actions, next_obs
         self.rewards[t], self.costs[t] = rewards, costs
         self.terminated[t], self.dones[t] = terminated, dones
+        for name, value in (extras or {}).items():
+            value = np.asarray(value)
+            if name not in self.extras:
+                self.extras[name] = np.zeros((self.T, *value.shape), value.dtype)
+            self.extras[name][t] = value
         self.pos += 1
 
     def rollout(self) -> Rollout:
         if not self.full:
             raise RuntimeError(f"rollout buffer holds {self.pos} of {self.T} steps")
         return Rollout(self.obs.copy(), self.actions.copy(), self.rewards.copy(), self.costs.copy(),
-                       self.terminated.copy(), self.dones.copy(), self.next_obs.copy())
+                       self.terminated.copy(), self.dones.copy(), self.next_obs.copy(),
+                       {name: a.copy() for name, a in self.extras.items()})
 
     def reset(self) -> None:
         self.pos = 0
-
-
-class ReplayBuffer:
-    """Ring buffer of flat transitions for the off-policy family; ``state_dict`` round-trips."""
-
-    FIELDS = ("obs", "actions", "rewards", "costs", "terminated", "next_obs")
-
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int):
-        self.capacity = int(capacity)
-        self.obs = np.zeros((self.capacity, obs_dim), np.float32)
-        self.next_obs = np.zeros((self.capacity, obs_dim), np.float32)
-        self.actions = np.zeros((self.capacity, act_dim), np.float32)
-        self.rewards = np.zeros(self.capacity, np.float32)
-        self.costs = np.zeros(self.capacity, np.float32)
-        self.terminated = np.zeros(self.capacity, bool)
-        self.pos = 0
-        self.size = 0
-
-    def __len__(self) -> int:
-        return self.size
-
-    def add_rollout(self, rollout: Rollout) -> None:
-        """Append every transition of ``rollout`` (oldest overwritten once full)."""
-        for name in self.FIELDS:
-            data = rollout.flat(name)
-            n = data.shape[0]
-            idx = (self.pos + np.arange(n)) % self.capacity
-            getattr(self, name)[idx] = data
-        n = rollout.num_steps
-        self.pos = (self.pos + n) % self.capacity
-        self.size = min(self.size + n, self.capacity)
-
-    def sample(self, batch_size: int, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
-        if self.size == 0:
-            raise RuntimeError("cannot sample from an empty replay buffer")
-        idx = torch.randint(0, self.size, (batch_size,), generator=generator).numpy()
-        return {name: torch.as_tensor(getattr(self, name)[idx]) for name in self.FIELDS}
-
-    def state_dict(self) -> dict:
-        state = {name: torch.from_numpy(getattr(self, name)[: self.capacity].copy()) for name in self.FIELDS}
-        state.update(pos=self.pos, size=self.size)
-        return state
-
-    def load_state_dict(self, state: dict) -> None:
-        for name in self.FIELDS:
-            getattr(self, name)[:] = state[name].numpy()
-        self.pos, self.size = int(state["pos"]), int(state["size"])

@@ -38,6 +38,8 @@ from typing import Callable, Iterable, Sequence
 
 import torch
 
+from corkit.algos.nets import PolicyChange
+
 RECOVERY, INFEASIBLE, FEASIBLE_ACTIVE, FEASIBLE_INACTIVE = 0, 1, 2, 3
 CASE_NAMES = {RECOVERY: "recovery", INFEASIBLE: "infeasible", FEASIBLE_ACTIVE: "feasible-active",
               FEASIBLE_INACTIVE: "feasible-inactive"}
@@ -192,3 +194,68 @@ def line_search(params: Sequence[torch.nn.Parameter], start: torch.Tensor, step:
         beta *= decay
     set_flat_params(params, start)
     return False, 0.0
+
+
+@dataclass(frozen=True)
+class StepSettings:
+    max_kl: float = 0.001
+    cg_iters: int = 10
+    cg_damping: float = 0.01
+    line_decay: float = 0.8
+    max_backtracks: int = 15
+
+
+def policy_step(change: PolicyChange, adv: torch.Tensor, limit: float, settings: StepSettings,
+                cost_surrogate: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict:
+    """One TRPO (``cost_surrogate`` None) or CPO/TRC step of ``change.policy``, in place.
+
+    The reward surrogate is mean(ratio · adv); ``cost_surrogate(ratio)`` maps the probability
+    ratios π/π_old to the scalar cost estimate the constraint ``≤ limit`` is written on (linear
+    in the ratio for CPO, mean + σ·std for TRC). Natural gradients x_g = H⁻¹g, x_b = H⁻¹b by
+    conjugate gradient on the Fisher–vector product of the KL; the step from the closed-form
+    dual (:func:`constrained_step`, or :func:`trpo_step`); then a backtracking line search that
+    keeps KL ≤ max_kl, improves the objective when the constraint is active-feasible, and lets
+    the cost surrogate rise no more than the slack. Returns the step's statistics.
+    """
+    params = list(change.policy.parameters())
+    s = settings
+
+    def surrogates():
+        ratio, kl = change()
+        cost = cost_surrogate(ratio) if cost_surrogate is not None else None
+        return (ratio * adv).mean(), cost, kl
+
+    objective, cost, kl = surrogates()
+    g = flat_grad(objective, params, retain_graph=True)
+    fvp = fisher_vector_product(kl, params, s.cg_damping)
+    x_g = conjugate_gradient(fvp, g, s.cg_iters)
+    q = float(torch.dot(g, x_g))  # g, x_g carry no graph
+    stats = {"nu": math.nan, "case": math.nan, "cost_surrogate": math.nan}
+    if cost is None:
+        step, case, c_value = trpo_step(x_g, q, s.max_kl), FEASIBLE_INACTIVE, -math.inf
+    else:
+        b = flat_grad(cost, params, retain_graph=True)
+        x_b = conjugate_gradient(fvp, b, s.cg_iters)
+        c_value = float(cost.detach()) - limit
+        step, sol = constrained_step(x_g, x_b, q, float(torch.dot(g, x_b)), float(torch.dot(b, x_b)),
+                                     c_value, s.max_kl)
+        case = sol.case
+        stats.update(nu=sol.nu, case=float(case), cost_surrogate=float(cost.detach()))
+    start = flat_params(params)
+    objective0 = float(objective.detach())
+    cost0 = float(cost.detach()) if cost is not None else 0.0
+
+    def accept() -> bool:
+        with torch.no_grad():
+            obj, cst, kl_new = surrogates()
+        if not float(kl_new) <= s.max_kl:  # also rejects NaN
+            return False
+        if case >= FEASIBLE_ACTIVE and not float(obj) > objective0:
+            return False
+        return cst is None or float(cst) - cost0 <= max(-c_value, 0.0)
+
+    accepted, beta = line_search(params, start, step, accept, s.line_decay, s.max_backtracks)
+    kl_final, entropy = change.kl_and_entropy()
+    stats.update(kl=kl_final, entropy=entropy, line_search_beta=beta, step_accepted=float(accepted),
+                 objective=objective0)
+    return stats

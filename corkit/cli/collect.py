@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Annotated, Optional
 
 import numpy as np
 import typer
@@ -15,19 +15,19 @@ from corkit.training import load_policy
 
 
 def collect_command(
-    expert: str = typer.Option(..., "--expert", help="reward | safe | human (keyboard teleoperation)."),
-    env: str = typer.Option(..., "--env", help="Task id (see `corkit envs list`)."),
-    episodes: int = typer.Option(..., "--episodes", "-n", min=1, help="Episodes to record (kept ones, for human)."),
-    dataset: str = typer.Option(..., "--dataset", help="Dataset name; an existing name gets its next version."),
-    controller: Optional[str] = typer.Option(None, "--controller", help="Scripted controller, e.g. greedy / cautious."),
-    policy: Optional[Path] = typer.Option(None, "--policy", help="A corkit training run directory or checkpoint."),
-    seed: int = typer.Option(0, "--seed", help="Episode i is reset with seed + i."),
-    root: Optional[Path] = typer.Option(None, "--root", help="Datasets root (default $CORKIT_DATASETS or ./datasets)."),
-    max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1, help="Cap on steps per episode (default: the task's)."),
-    teleop_fps: float = typer.Option(20.0, "--teleop-fps", min=0, help="Human: frames per second of the teleop window."),
-    fresh: bool = typer.Option(False, "--fresh", help="The new version holds only this collect's episodes "
-                               "(earlier versions stay as they are)."),
-    json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    expert: Annotated[str, typer.Option("--expert", help="reward | safe | human (keyboard teleoperation).")],
+    env: Annotated[str, typer.Option("--env", help="Task id (see `corkit envs list`).")],
+    episodes: Annotated[int, typer.Option("--episodes", "-n", min=1, help="Episodes to record (kept ones, for human).")],
+    dataset: Annotated[str, typer.Option("--dataset", help="Dataset name; an existing name gets its next version.")],
+    controller: Annotated[Optional[str], typer.Option("--controller", help="Scripted controller, e.g. greedy / cautious.")] = None,
+    policy: Annotated[Optional[Path], typer.Option("--policy", help="A corkit training run directory or checkpoint.")] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Episode i is reset with seed + i.")] = 0,
+    root: Annotated[Optional[Path], typer.Option("--root", help="Datasets root (default $CORKIT_DATASETS or ./datasets).")] = None,
+    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Cap on steps per episode (default: the task's).")] = None,
+    teleop_fps: Annotated[float, typer.Option("--teleop-fps", min=0, help="Human: frames per second of the teleop window.")] = 20.0,
+    fresh: Annotated[bool, typer.Option("--fresh", help="The new version holds only this collect's episodes "
+                               "(earlier versions stay as they are).")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """Record demonstrations into datasets/NAME/vK (LeRobot v3.0), one progress line per episode.
 

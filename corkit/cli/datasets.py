@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Annotated, Optional
 
 import typer
 
@@ -25,8 +25,8 @@ def _short(kind: str) -> str:
 
 @app.command("list")
 def list_datasets(
-    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    root: Annotated[Optional[Path], typer.Option("--root", help=ROOT_HELP)] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
     """Every version of every dataset: episodes, frames, expert kinds, env."""
     rows = summary.catalog_rows(open_catalog(root))
@@ -47,9 +47,9 @@ def list_datasets(
 
 @app.command("show")
 def show(
-    ref: str = typer.Argument(..., help="NAME@vK, or NAME for the latest version."),
-    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of tables."),
+    ref: Annotated[str, typer.Argument(help="NAME@vK, or NAME for the latest version.")],
+    root: Annotated[Optional[Path], typer.Option("--root", help=ROOT_HELP)] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
 ) -> None:
     """Per-expert-kind statistics of return, cost, violations and success."""
     ds = open_catalog(root).load(ref)
@@ -75,9 +75,9 @@ def _mean_std(mean: float, std: float | None) -> str:
 
 @app.command("validate")
 def validate(
-    ref: str = typer.Argument(..., help="NAME@vK, or NAME for the latest version."),
-    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    ref: Annotated[str, typer.Argument(help="NAME@vK, or NAME for the latest version.")],
+    root: Annotated[Optional[Path], typer.Option("--root", help=ROOT_HELP)] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
     """Re-hash every file and check the LeRobot schema; names the first broken file."""
     report = open_catalog(root).load(ref).validate()
@@ -89,10 +89,10 @@ def validate(
 
 @app.command("export")
 def export(
-    ref: str = typer.Argument(..., help="NAME@vK, or NAME for the latest version."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output file (e.g. demos.h5)."),
-    format: str = typer.Option("hdf5", "--format", help="Only hdf5 (the D4RL/DSRL layout)."),
-    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
+    ref: Annotated[str, typer.Argument(help="NAME@vK, or NAME for the latest version.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output file (e.g. demos.h5).")],
+    format: Annotated[str, typer.Option("--format", help="Only hdf5 (the D4RL/DSRL layout).")] = "hdf5",
+    root: Annotated[Optional[Path], typer.Option("--root", help=ROOT_HELP)] = None,
 ) -> None:
     """Write a version as D4RL/DSRL HDF5 (observations, next_observations, actions, …)."""
     if format != "hdf5":
@@ -106,11 +106,11 @@ def export(
 
 @app.command("import")
 def import_(
-    file: Path = typer.Argument(..., help="A D4RL/DSRL HDF5 file."),
-    dataset: str = typer.Option(..., "--dataset", help="Dataset name to import into (next version)."),
-    env: Optional[str] = typer.Option(None, "--env", help="Task id, when the file does not record it."),
-    expert: Optional[str] = typer.Option(None, "--expert", help="reward | safe | human, when the file does not record it."),
-    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
+    file: Annotated[Path, typer.Argument(help="A D4RL/DSRL HDF5 file.")],
+    dataset: Annotated[str, typer.Option("--dataset", help="Dataset name to import into (next version).")],
+    env: Annotated[Optional[str], typer.Option("--env", help="Task id, when the file does not record it.")] = None,
+    expert: Annotated[Optional[str], typer.Option("--expert", help="reward | safe | human, when the file does not record it.")] = None,
+    root: Annotated[Optional[Path], typer.Option("--root", help=ROOT_HELP)] = None,
 ) -> None:
     """Import an HDF5 file as the next version of a dataset."""
     from corkit.datasets.hdf5 import import_hdf5

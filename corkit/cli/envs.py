@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import typer
 
 from corkit import envs as registry
@@ -12,7 +14,7 @@ app = typer.Typer(help="List tasks and check them with random rollouts.", no_arg
 
 
 @app.command("list")
-def list_envs(json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table.")) -> None:
+def list_envs(json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False) -> None:
     """Table of every task: id, observation/action dims, cost threshold d, episode length, source."""
     rows = [
         (s.id, s.obs_dim, s.act_dim, s.cost_threshold, s.max_episode_steps, s.source)
@@ -27,10 +29,10 @@ def list_envs(json_out: bool = typer.Option(False, "--json", help="Print JSON in
 
 @app.command("check")
 def check(
-    env_id: str = typer.Argument(..., help="Task id (see `corkit envs list`)."),
-    episodes: int = typer.Option(3, "--episodes", "-n", min=1, help="Random-action episodes to run."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the env and of the random actions."),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    env_id: Annotated[str, typer.Argument(help="Task id (see `corkit envs list`).")],
+    episodes: Annotated[int, typer.Option("--episodes", "-n", min=1, help="Random-action episodes to run.")] = 3,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the env and of the random actions.")] = 0,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
     """Run random-action episodes: dims, mean reward / cost / violations, steps per second."""
     spec = registry.spec(env_id)

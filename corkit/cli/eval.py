@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Annotated, Optional
 
 import typer
 
@@ -27,26 +27,27 @@ def _print_table(title: str, subjects: dict, cost_limit: float | None) -> None:
 
 
 def eval_command(
-    run: Optional[Path] = typer.Option(None, "--run", help="Run directory (its latest checkpoint)."),
-    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="A checkpoint file instead of a run."),
-    dataset: Optional[str] = typer.Option(None, "--dataset", help="Evaluate recorded episodes of NAME@V per expert kind."),
-    datasets_root: Optional[Path] = typer.Option(None, "--datasets-root", help="Datasets folder (default $CORKIT_DATASETS or ./datasets)."),
-    env: Optional[str] = typer.Option(None, "--env", help="Task to evaluate on (default: the policy's own)."),
-    episodes: int = typer.Option(100, "--episodes", "-n", help="Episodes to run (each of the task's length)."),
-    deterministic: bool = typer.Option(True, "--deterministic/--stochastic", help="Mean action or sampled actions."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the evaluation episodes."),
-    num_envs: int = typer.Option(8, "--num-envs", help="Envs stepped together (one batched policy call per step)."),
-    json_path: Optional[Path] = typer.Option(None, "--json", help="Also write the payload to PATH ('-': print JSON instead of the table)."),
-    save: bool = typer.Option(True, "--save/--no-save", help="Write eval.json into the run directory."),
+    run: Annotated[Optional[Path], typer.Option("--run", help="Run directory (its latest checkpoint).")] = None,
+    checkpoint: Annotated[Optional[Path], typer.Option("--checkpoint", help="A checkpoint file instead of a run.")] = None,
+    dataset: Annotated[Optional[str], typer.Option("--dataset", help="Evaluate recorded episodes of NAME@V per expert kind.")] = None,
+    datasets_root: Annotated[Optional[Path], typer.Option("--datasets-root", help="Datasets folder (default $CORKIT_DATASETS or ./datasets).")] = None,
+    env: Annotated[Optional[str], typer.Option("--env", help="Task to evaluate on (default: the policy's own).")] = None,
+    episodes: Annotated[int, typer.Option("--episodes", "-n", help="Episodes to run (each of the task's length).")] = 100,
+    deterministic: Annotated[bool, typer.Option("--deterministic/--stochastic", help="Mean action or sampled actions.")] = True,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the evaluation episodes.")] = 0,
+    num_envs: Annotated[int, typer.Option("--num-envs", help="Envs stepped together (one batched policy call per step).")] = 8,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Also write the payload (eval.json) to PATH.")] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the payload as JSON instead of the table.")] = False,
+    save: Annotated[bool, typer.Option("--save/--no-save", help="Write eval.json into the run directory.")] = True,
 ) -> None:
     """Reward, cost (vs d·T), CV, score = R − 5·C, success, crash, out-of-road: mean ± std, 95 % CI.
 
     The CI is Student-t (t₀.₉₇₅,ₙ₋₁ · std/√n). Writes RUN/eval.json (RUN/eval-TASK.json with --env).
     """
     cfg = EvalConfig(run=run, checkpoint=checkpoint, dataset=dataset, datasets_root=datasets_root, env=env, episodes=episodes,
-                     deterministic=deterministic, seed=seed, num_envs=num_envs, json_path=json_path,
+                     deterministic=deterministic, seed=seed, num_envs=num_envs, out=out,
                      write_run_file=save)
-    to_stdout = json_path is not None and str(json_path) == "-"
+    to_stdout = json_out
     bar = progress(transient=True)  # transient: an error leaves only its one line
     bar.disable = not console.is_interactive  # piped, it would show nothing but a blank line
     with bar:

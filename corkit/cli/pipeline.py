@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import shlex
 from pathlib import Path
-from typing import List, Optional
+from typing import Annotated, List, Optional
 
 import typer
 from rich.markup import escape
@@ -17,9 +17,9 @@ app = typer.Typer(help="Run a whole experiment from a pipeline file, cached by s
 _STYLE = {"pending": "dim", "cached": "cyan", "running": "yellow", "done": "green", "failed": "bold red",
           "skipped": "dim"}
 
-FileArg = typer.Argument(..., help="Pipeline file (TOML), e.g. pipelines/quickstart.toml.")
-ScaleOpt = typer.Option(1.0, "--scale", help="Multiply the budgets the file lists under \\[pipeline] scale.")
-SetOpt = typer.Option(None, "--set", help="Override an option: STAGE.OPTION=VALUE (repeatable).")
+FileArg = Annotated[Path, typer.Argument(help="Pipeline file (TOML), e.g. pipelines/quickstart.toml.")]
+ScaleOpt = Annotated[float, typer.Option("--scale", help="Multiply the budgets the file lists under \\[pipeline] scale.")]
+SetOpt = Annotated[Optional[List[str]], typer.Option("--set", help="Override an option: STAGE.OPTION=VALUE (repeatable).")]
 
 
 def _overview(pipe: pl.Pipeline, results: list[pl.StageResult]):
@@ -38,8 +38,7 @@ def _commands(ctx: typer.Context) -> pl.CommandTable:
 
 
 @app.command("show")
-def show(ctx: typer.Context, file: Path = FileArg, scale: float = ScaleOpt,
-         overrides: Optional[List[str]] = SetOpt) -> None:
+def show(ctx: typer.Context, file: FileArg, scale: ScaleOpt = 1.0, overrides: SetOpt = None) -> None:
     """Print the plan: stages in run order, what they need, and whether they are cached."""
     commands = _commands(ctx)
     pipe = pl.load(file, scale=scale, overrides=overrides or [], commands=commands)
@@ -54,12 +53,12 @@ def show(ctx: typer.Context, file: Path = FileArg, scale: float = ScaleOpt,
 @app.command("run")
 def run(
     ctx: typer.Context,
-    file: Path = FileArg,
-    only: Optional[str] = typer.Option(None, "--only", help="Run just this stage (its inputs must exist)."),
-    start: Optional[str] = typer.Option(None, "--from", help="Rerun this stage and everything after it."),
-    force: bool = typer.Option(False, "--force", help="Rerun stages even when their inputs did not change."),
-    scale: float = ScaleOpt,
-    overrides: Optional[List[str]] = SetOpt,
+    file: FileArg,
+    only: Annotated[Optional[str], typer.Option("--only", help="Run just this stage (its inputs must exist).")] = None,
+    start: Annotated[Optional[str], typer.Option("--from", help="Rerun this stage and everything after it.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Rerun stages even when their inputs did not change.")] = False,
+    scale: ScaleOpt = 1.0,
+    overrides: SetOpt = None,
 ) -> None:
     """Run the stages in dependency order; unchanged stages are skipped, a stopped run resumes."""
     commands = _commands(ctx)

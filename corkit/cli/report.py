@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
+from typing import Annotated, List, Optional
 
 import typer
 
@@ -11,13 +11,13 @@ from corkit.cli.common import console, print_json
 
 
 def report_command(
-    runs: List[Path] = typer.Argument(..., help="Run directories (or folders holding run directories)."),
-    group_by: str = typer.Option("algo,cor", "--group-by", help="Config keys that form a row: algo, cor, env, seed, or any config key (e.g. cor.mode, cost_limit)."),
-    out: Path = typer.Option(Path("report"), "--out", help="Folder for report.md, report.json and the plots."),
-    dataset: List[str] = typer.Option([], "--dataset", help="Add expert rows from a dataset NAME@V (repeatable)."),
-    datasets_root: Optional[Path] = typer.Option(None, "--datasets-root", help="Datasets folder (default $CORKIT_DATASETS or ./datasets)."),
-    plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw learning curves (PNG and SVG)."),
-    json_out: bool = typer.Option(False, "--json", help="Print report.json instead of the tables."),
+    runs: Annotated[List[Path], typer.Argument(help="Run directories (or folders holding run directories).")],
+    group_by: Annotated[str, typer.Option("--group-by", help="Config keys that form a row: algo, cor, env, seed, or any config key (e.g. cor.mode, cost_limit).")] = "algo,cor",
+    out: Annotated[Path, typer.Option("--out", help="Folder for report.md, report.json and the plots.")] = Path("report"),
+    dataset: Annotated[List[str], typer.Option("--dataset", help="Add expert rows from a dataset NAME@V (repeatable).")] = [],
+    datasets_root: Annotated[Optional[Path], typer.Option("--datasets-root", help="Datasets folder (default $CORKIT_DATASETS or ./datasets).")] = None,
+    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Draw learning curves (PNG and SVG).")] = True,
+    json_out: Annotated[bool, typer.Option("--json", help="Print report.json instead of the tables.")] = False,
 ) -> None:
     """Reward | Cost (≤ d·T) | CV | Total CV (training) per group, best bold; curves; report.md.
 

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
-from typing import List, Optional
+from typing import Annotated, List, Optional
 
 import typer
 
+from corkit import algos
 from corkit.cli.common import console, print_json, progress, table
 from corkit.errors import CorkitError
 
@@ -21,36 +22,36 @@ def _status(row: dict) -> str:
 
 
 def train_command(
-    algo: Optional[str] = typer.Option(None, "--algo", help="trpo, trc, cpo or ppo-lag."),
-    env: Optional[str] = typer.Option(None, "--env", help="Task id (see `corkit envs list`)."),
-    steps: Optional[int] = typer.Option(None, "--steps", help="Env steps to train for (with --resume: a new total)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of networks, action noise and episodes."),
-    out: Optional[str] = typer.Option(None, "--out", help="Run directory (default runs/ALGO-ENV-sSEED)."),
-    cost_limit: Optional[float] = typer.Option(None, "--cost-limit", help="Per-step cost threshold d (limit d/(1−γ)); default: the task's."),
-    risk: Optional[float] = typer.Option(None, "--risk", help="TRC's CVaR level α in (0, 1] (default 0.125)."),
-    num_envs: int = typer.Option(1, "--num-envs", help="Envs stepped together."),
-    cor: bool = typer.Option(False, "--cor", help="Shape reward and cost with the constraint reward CoR."),
-    store: Optional[str] = typer.Option(None, "--store", help="Expert state store for --cor (stores/NAME)."),
-    cor_mode: str = typer.Option("both", "--cor-mode", help="both (RewCostCoR), reward (RewCoR) or cost (CostCoR)."),
-    lambda_r: float = typer.Option(0.1, "--lambda-r", help="r' = r + λr·CoR."),
-    lambda_c: float = typer.Option(0.01, "--lambda-c", help="c' = c + λc·CoR."),
-    resume: Optional[str] = typer.Option(None, "--resume", help="Continue run directory RUN from its newest checkpoint."),
-    checkpoint_every: int = typer.Option(10, "--checkpoint-every", help="Iterations between checkpoints."),
-    overrides: Optional[List[str]] = typer.Option(None, "--set", help="Algorithm hyperparameter KEY=VALUE (repeatable)."),
-    tensorboard: bool = typer.Option(True, "--tensorboard/--no-tensorboard", help="Write TensorBoard events."),
-    threads: int = typer.Option(0, "--threads", help="torch CPU threads (0: torch's default)."),
-    json_out: bool = typer.Option(False, "--json", help="Print the final metrics row as JSON."),
+    algo: Annotated[Optional[str], typer.Option("--algo", help=f"One of: {', '.join(algos.names())}.")] = None,
+    env: Annotated[Optional[str], typer.Option("--env", help="Task id (see `corkit envs list`).")] = None,
+    steps: Annotated[Optional[int], typer.Option("--steps", help="Env steps to train for (with --resume: a new total).")] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of networks, action noise and episodes.")] = 0,
+    out: Annotated[Optional[str], typer.Option("--out", help="Run directory (default runs/ALGO-ENV-sSEED).")] = None,
+    cost_limit: Annotated[Optional[float], typer.Option("--cost-limit", help="Per-step cost threshold d (limit d/(1−γ)); default: the task's.")] = None,
+    risk: Annotated[Optional[float], typer.Option("--risk", help="TRC's CVaR level α in (0, 1] (default 0.125).")] = None,
+    num_envs: Annotated[int, typer.Option("--num-envs", help="Envs stepped together.")] = 1,
+    cor: Annotated[bool, typer.Option("--cor", help="Shape reward and cost with the constraint reward CoR.")] = False,
+    store: Annotated[Optional[str], typer.Option("--store", help="Expert state store for --cor (stores/NAME).")] = None,
+    cor_mode: Annotated[str, typer.Option("--cor-mode", help="both (RewCostCoR), reward (RewCoR) or cost (CostCoR).")] = "both",
+    lambda_r: Annotated[float, typer.Option("--lambda-r", help="r' = r + λr·CoR.")] = 0.1,
+    lambda_c: Annotated[float, typer.Option("--lambda-c", help="c' = c + λc·CoR.")] = 0.01,
+    resume: Annotated[Optional[str], typer.Option("--resume", help="Continue run directory RUN from its newest checkpoint.")] = None,
+    checkpoint_every: Annotated[int, typer.Option("--checkpoint-every", help="Iterations between checkpoints.")] = 10,
+    overrides: Annotated[Optional[List[str]], typer.Option("--set", help="Algorithm hyperparameter KEY=VALUE (repeatable).")] = None,
+    tensorboard: Annotated[bool, typer.Option("--tensorboard/--no-tensorboard", help="Write TensorBoard events.")] = True,
+    threads: Annotated[int, typer.Option("--threads", help="torch CPU threads (0: torch's default).")] = 0,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the final metrics row as JSON.")] = False,
 ) -> None:
     """Train a policy; writes config.toml, checkpoints/, metrics.csv and TensorBoard events."""
-    from corkit import algos
     from corkit.training import CorConfig, TrainConfig, resume as resume_run, train
     from corkit.training.config import parse_overrides
 
     if resume is None:
+        if algo is not None:
+            algos.get(algo)  # an unknown algorithm first: one line listing the known ones
         missing = [flag for flag, v in (("--algo", algo), ("--env", env), ("--steps", steps)) if v is None]
         if missing:
             raise CorkitError(f"missing {', '.join(missing)} (or continue a run with --resume RUN)")
-        algos.get(algo)  # unknown algorithm: one line listing the known ones
         if store is not None and not cor:
             raise CorkitError("--store is only used with --cor; add --cor to shape with CoR")
         config = TrainConfig(

@@ -30,7 +30,7 @@ class EvalConfig:
     seed: int = 0
     num_envs: int = 8
     datasets_root: Path | None = None  # where --dataset is looked up
-    json_path: Path | None = None  # an extra copy of the payload ("-" = none, the CLI prints it)
+    out: Path | None = None  # an extra copy of the payload (``corkit eval --out``)
     write_run_file: bool = True  # eval.json into the run directory
 
 
@@ -48,14 +48,14 @@ def run_eval(cfg: EvalConfig, on_start: Callable[[int, str], None] | None = None
     sources = sum(x is not None for x in (cfg.run, cfg.checkpoint, cfg.dataset))
     if sources != 1:
         raise CorkitError("give exactly one of --run RUN_DIR, --checkpoint FILE or --dataset NAME@V")
-    if cfg.json_path is not None and str(cfg.json_path) != "-":
-        check_output_file(Path(cfg.json_path), "--json")  # before minutes of rollouts, not after
+    if cfg.out is not None:
+        check_output_file(Path(cfg.out), "--out")  # before minutes of rollouts, not after
     written: list[Path] = []
     if cfg.dataset is not None:
         payload = experts.evaluate_dataset(cfg.dataset, cfg.datasets_root)
-        if cfg.json_path is not None and str(cfg.json_path) != "-":
-            write_result_json(Path(cfg.json_path), payload)
-            written.append(Path(cfg.json_path))
+        if cfg.out is not None:
+            write_result_json(Path(cfg.out), payload)
+            written.append(Path(cfg.out))
         return EvalOutcome(payload, written)
 
     if int(cfg.episodes) < 1:
@@ -81,8 +81,8 @@ def run_eval(cfg: EvalConfig, on_start: Callable[[int, str], None] | None = None
         path = eval_json_path(run_dir, env_id, policy.env_id)
         write_result_json(path, payload)
         written.append(path)
-    if cfg.json_path is not None and str(cfg.json_path) != "-":
-        write_result_json(Path(cfg.json_path), payload)
-        written.append(Path(cfg.json_path))
+    if cfg.out is not None:
+        write_result_json(Path(cfg.out), payload)
+        written.append(Path(cfg.out))
     return EvalOutcome(payload, written, result)
 

@@ -152,8 +152,8 @@ def _train_resume(opts: dict[str, Any]) -> list[str] | None:
 
 
 def _eval_output(opts: dict[str, Any], args: list[Any]) -> str | None:
-    if opts.get("json"):
-        return str(opts["json"])
+    if opts.get("out"):
+        return str(opts["out"])
     return str(Path(opts["run"]) / "eval.json") if opts.get("run") else None
 
 

@@ -40,75 +40,106 @@ def run(pipe: Pipeline, *, commands: CommandTable, only: str | None = None,
     return _execute(pipe, only=only, start=start, force=force, commands=commands, on_update=on_update)
 
 
-def _execute(pipe, *, only, start, force, commands, dry=False, on_update=None) -> list[StageResult]:
-    table = commands
-    for sel in (only, start):
-        if sel is not None and sel not in pipe.stages:
-            raise CorkitError(f"unknown stage '{sel}'; known: {', '.join(pipe.order)}")
-    selected = [only] if only else pipe.order
-    forced = set(pipe.order) if force else set(pipe.downstream(start)) if start else set()
-    if only and force:
-        forced = {only}
-    state = State(pipe.root)
-    results = {n: StageResult(n, pipe.stages[n].command) for n in pipe.order}
-    outputs: dict[str, str | None] = {n: e.get("output") for n, e in state.stages.items()}
-    prints: dict[str, str | None] = {n: e.get("fingerprint") for n, e in state.stages.items()}
-    notify = (lambda: on_update(list(results.values()))) if on_update else (lambda: None)
+class _Execution:
+    """One pass over a pipeline's stages (a plan when ``dry``); each step is a method."""
 
-    for name in pipe.order:
-        res = results[name]
-        st = pipe.stages[name]
-        if name not in selected:
+    def __init__(self, pipe: Pipeline, commands: CommandTable, only, start, force, dry, on_update):
+        for sel in (only, start):
+            if sel is not None and sel not in pipe.stages:
+                raise CorkitError(f"unknown stage '{sel}'; known: {', '.join(pipe.order)}")
+        self.pipe, self.table, self.dry, self.on_update = pipe, commands, dry, on_update
+        self.selected = [only] if only else pipe.order
+        if only and force:
+            self.forced = {only}
+        else:
+            self.forced = set(pipe.order) if force else set(pipe.downstream(start)) if start else set()
+        self.state = State(pipe.root)
+        self.results = {n: StageResult(n, pipe.stages[n].command) for n in pipe.order}
+        self.outputs: dict[str, str | None] = {n: e.get("output") for n, e in self.state.stages.items()}
+        self.prints: dict[str, str | None] = {n: e.get("fingerprint") for n, e in self.state.stages.items()}
+
+    def notify(self) -> None:
+        if self.on_update:
+            self.on_update(list(self.results.values()))
+
+    def all(self) -> list[StageResult]:
+        for name in self.pipe.order:
+            self.stage(name)
+        return list(self.results.values())
+
+    def stage(self, name: str) -> None:
+        res, st = self.results[name], self.pipe.stages[name]
+        if name not in self.selected:
             res.status = "skipped"
-            continue
-        try:
-            opts = {k: resolve(v, outputs, name) for k, v in st.options.items()}
-            args = resolve(st.args, outputs, name)
-        except CorkitError:
-            if dry:  # upstream will run first in a real run
-                res.status, res.message = "pending", "waits for upstream"
-                continue
-            raise
-        key = stage_key(st, opts, args, {d: prints.get(d) for d in st.needs})
-        prev = state.stages.get(name)
-        if name not in forced and prev and prev.get("key") == key and table.still_valid(st, opts, prev):
-            res.status, res.output, res.seconds = "cached", prev.get("output"), 0.0
-            res.message = "inputs unchanged"
-            notify()
-            continue
-        if dry:
+            return
+        inputs = self.resolve_inputs(name)
+        if inputs is None:
+            return
+        opts, args = inputs
+        key = stage_key(st, opts, args, {d: self.prints.get(d) for d in st.needs})
+        prev = self.state.stages.get(name)
+        if name not in self.forced and prev and prev.get("key") == key and self.table.still_valid(st, opts, prev):
+            res.status, res.output, res.seconds, res.message = "cached", prev.get("output"), 0.0, "inputs unchanged"
+            self.notify()
+        elif self.dry:
             res.status = "pending"
-            res.message = "forced" if name in forced else ("changed" if prev else "never run")
-            # downstream keys would change: mark their upstream fingerprint unknown
-            prints[name] = f"pending:{key}"
-            continue
-        res.status = "running"
-        argv = table.argv(st, opts, args)
-        art = table.artefact(st)
+            res.message = "forced" if name in self.forced else ("changed" if prev else "never run")
+            self.prints[name] = f"pending:{key}"  # downstream keys would change: upstream unknown
+        else:
+            self.launch(name, opts, args, key, prev)
+
+    def resolve_inputs(self, name: str) -> tuple[dict, list] | None:
+        """The stage's options and arguments with ``@STAGE`` replaced by upstream outputs."""
+        st = self.pipe.stages[name]
+        try:
+            return {k: resolve(v, self.outputs, name) for k, v in st.options.items()}, \
+                resolve(st.args, self.outputs, name)
+        except CorkitError:
+            if self.dry:  # upstream will run first in a real run
+                self.results[name].status, self.results[name].message = "pending", "waits for upstream"
+                return None
+            raise
+
+    def command_line(self, name: str, opts: dict, args: list, key: str, prev: dict | None) -> list[str]:
+        """argv for the stage: a resume of an interrupted attempt, else a fresh run (an earlier
+        output it would refuse to overwrite is moved aside first)."""
+        st, res = self.pipe.stages[name], self.results[name]
+        art = self.table.artefact(st)
         resumed = art.resume(opts) if art and prev and prev.get("started") == key else None
         if resumed:
-            argv, res.message = resumed, "resuming the interrupted attempt"
-        elif art and art.creates(opts) and Path(str(art.creates(opts))).exists():
-            res.message = f"earlier output moved to {move_aside(pipe.root, name, Path(str(art.creates(opts))))}"
-        notify()
+            res.message = "resuming the interrupted attempt"
+            return resumed
+        created = art.creates(opts) if art else None
+        if created and Path(str(created)).exists():
+            res.message = f"earlier output moved to {move_aside(self.pipe.root, name, Path(str(created)))}"
+        return self.table.argv(st, opts, args)
+
+    def launch(self, name: str, opts: dict, args: list, key: str, prev: dict | None) -> None:
+        st, res = self.pipe.stages[name], self.results[name]
+        res.status = "running"
+        argv = self.command_line(name, opts, args, key, prev)
+        self.notify()
         # until it finishes, a re-running stage has no valid output, only a started attempt
-        state.record(name, {"started": key})
+        self.state.record(name, {"started": key})
         t0 = time.perf_counter()
         try:
-            code = table.run(argv)
+            code = self.table.run(argv)
         except CorkitError:
             code = 2
         res.seconds = time.perf_counter() - t0
         if code != 0:
             res.status, res.message = "failed", f"`corkit {shlex.join(argv)}` exited {code}"
-            notify()
+            self.notify()
             raise CorkitError(f"stage '{name}' failed: {res.message}; fix it and rerun — "
                               "finished stages stay cached", exit_code=1)
-        out = table.output(st, opts, args)
+        out = self.table.output(st, opts, args)
         res.status, res.output = "done", out
-        outputs[name], prints[name] = out, table.fingerprint(st, opts, out)
-        state.record(name, {"key": key, "output": out, "fingerprint": prints[name],
-                            "command": shlex.join(argv), "seconds": round(res.seconds, 3),
-                            "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
-        notify()
-    return list(results.values())
+        self.outputs[name], self.prints[name] = out, self.table.fingerprint(st, opts, out)
+        self.state.record(name, {"key": key, "output": out, "fingerprint": self.prints[name],
+                                 "command": shlex.join(argv), "seconds": round(res.seconds, 3),
+                                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        self.notify()
+
+
+def _execute(pipe, *, only, start, force, commands, dry=False, on_update=None) -> list[StageResult]:
+    return _Execution(pipe, commands, only, start, force, dry, on_update).all()

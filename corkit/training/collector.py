@@ -49,7 +49,9 @@ def _make_env(env_id: str, seed: int, index: int, overrides: dict) -> gym.Env:
 
 
 @dataclass
-class Episode:
+class EpisodeStats:
+    """A finished training episode's sums (raw and CoR-shaped) and length."""
+
     reward: float
     cost: float
     violations: int
@@ -60,7 +62,7 @@ class Episode:
 
 @dataclass
 class CollectStats:
-    episodes: list[Episode] = field(default_factory=list)
+    episodes: list[EpisodeStats] = field(default_factory=list)
     steps: int = 0
     raw_cost: float = 0.0
     violations: int = 0
@@ -127,11 +129,16 @@ class Collector:
         stats = CollectStats()
         start = time.perf_counter()
         n = self.num_envs
+        explore = getattr(algo, "explore", None)
         buffer.reset()
         finished: list[tuple[int, int, np.ndarray]] = []  # (t, env, [reward, cost, violations, length])
         while not buffer.full:
             obs = self.obs
-            actions = np.asarray(algo.act(obs), dtype=np.float32).reshape(n, self.act_dim)
+            if explore is not None:  # off-policy: the behaviour log-prob etc. go into the rollout
+                actions, extras = explore(obs)
+                actions = np.asarray(actions, dtype=np.float32).reshape(n, self.act_dim)
+            else:
+                actions, extras = np.asarray(algo.act(obs), dtype=np.float32).reshape(n, self.act_dim), None
             next_obs, rewards, terminated, truncated, infos = self.vec.step(self.to_env(actions))
             done = np.logical_or(terminated, truncated)
             costs = _info_value(infos, "cost", done, n)
@@ -142,7 +149,7 @@ class Collector:
                 for i in np.flatnonzero(done):
                     true_next[i] = infos["final_obs"][i]
             t = buffer.pos
-            buffer.add(obs, actions, rewards, costs, terminated, done, true_next)
+            buffer.add(obs, actions, rewards, costs, terminated, done, true_next, extras)
             self._acc += np.stack([rewards, costs, violations, np.ones(n)])
             stats.steps += n
             stats.raw_cost += float(costs.sum())
@@ -153,10 +160,9 @@ class Collector:
             self.obs = next_obs
         cor_sums = self._shape(buffer, finished)
         for (t, i, a), cor_sum in zip(finished, cor_sums):
-            lam_r = self.shaper.lambda_r if self.shaper else 0.0
-            lam_c = self.shaper.lambda_c if self.shaper else 0.0
-            stats.episodes.append(Episode(float(a[0]), float(a[1]), int(a[2]), float(a[0] + lam_r * cor_sum),
-                                          float(a[1] + lam_c * cor_sum), int(a[3])))
+            r_shaped, c_shaped = self.shaper.shape(a[0], a[1], cor_sum) if self.shaper else (a[0], a[1])
+            stats.episodes.append(EpisodeStats(float(a[0]), float(a[1]), int(a[2]), float(r_shaped),
+                                               float(c_shaped), int(a[3])))
         if self.shaper is not None:
             stats.cor_sum = float(self._last_cor.sum())
         stats.seconds = time.perf_counter() - start
@@ -169,8 +175,7 @@ class Collector:
         T, N = buffer.T, buffer.N
         cor = self.shaper.cor(buffer.obs.reshape(T * N, -1)).reshape(T, N)
         self._last_cor = cor
-        buffer.rewards += self.shaper.lambda_r * cor
-        buffer.costs += self.shaper.lambda_c * cor
+        buffer.rewards, buffer.costs = self.shaper.shape(buffer.rewards, buffer.costs, cor)
         csum = np.cumsum(cor, axis=0)
         sums, last_end = [], {}
         for t, i, _ in finished:

@@ -104,29 +104,101 @@ class TrainConfig:
 
 
 def algo_config(config: TrainConfig, cost_limit: float):
-    """The algorithm's Config dataclass with the run's cost limit, risk and overrides applied."""
+    """The algorithm's Config dataclass with the run's cost limit, risk and overrides applied.
+
+    Every ``--set`` value is checked against the field's type (from the dataclass default) and
+    against :data:`RANGES` before anything is built or written: one ``CorkitError`` line each.
+    """
     cls = algos.get(config.algo).Config
     known = {f.name: f for f in dataclasses.fields(cls)}
+    defaults = cls()
     values: dict[str, Any] = {}
     for key, value in config.algo_overrides.items():
         if key == "cost_limit":  # it would be overwritten below; say where it goes instead
             raise CorkitError("the cost limit is a run option: use --cost-limit (per-step d), not --set cost_limit")
         if key not in known:
             raise CorkitError(f"unknown hyperparameter '{key}' for {config.algo}; known: {', '.join(sorted(known))}")
-        default = getattr(cls(), key)
-        if isinstance(default, tuple):
-            value = tuple(value)
-        elif isinstance(default, bool):
-            value = bool(value)
-        elif isinstance(default, int):
-            value = int(value)
-        elif isinstance(default, float):
-            value = float(value)
-        values[key] = value
+        values[key] = coerce(key, value, getattr(defaults, key))
     values["cost_limit"] = float(cost_limit)
     if config.risk is not None:
+        if "risk" not in known:
+            raise CorkitError(f"--risk does not apply to {config.algo} (it has no CVaR level)")
         values["risk"] = float(config.risk)
-    return cls(**values)
+    for key, value in values.items():
+        check_range(key, value)
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as exc:  # a Config's own __post_init__ check
+        raise CorkitError(f"invalid hyperparameters for {config.algo}: {str(exc).splitlines()[0]}") from None
+
+
+# field name → (low, high, inclusive low, inclusive high), for every algorithm that has the field
+RANGES: dict[str, tuple[float, float, bool, bool]] = {
+    "n_steps": (1, math.inf, True, False),
+    "gamma": (0.0, 1.0, False, False),
+    "gae_lambda": (0.0, 1.0, True, True),
+    "trace_lambda": (0.0, 1.0, True, True),
+    "risk": (0.0, 1.0, False, True),
+    "max_kl": (0.0, math.inf, False, False),
+    "critic_lr": (0.0, math.inf, False, False),
+    "actor_lr": (0.0, math.inf, False, False),
+    "lr": (0.0, math.inf, False, False),
+    "value_epochs": (0, math.inf, True, False),
+    "critic_epochs": (0, math.inf, True, False),
+    "cg_iters": (1, math.inf, True, False),
+    "cg_damping": (0.0, math.inf, True, False),
+    "line_decay": (0.0, 1.0, False, False),
+    "max_backtracks": (0, math.inf, True, False),
+    "batch_size": (1, math.inf, True, False),
+    "tau": (0.0, 1.0, False, True),
+    "warmup_steps": (0, math.inf, True, False),
+    "clip_ratio": (0.0, math.inf, False, False),
+    "bc_weight": (0.0, math.inf, True, False),
+}
+
+
+def check_range(key: str, value: Any) -> None:
+    if key in ("hidden_sizes",):
+        if not value or any(not isinstance(h, int) or h < 1 for h in value):
+            raise CorkitError(f"--set {key} must be a list of positive integers, e.g. [64, 64]; got {list(value)}")
+        return
+    if key not in RANGES or isinstance(value, bool):
+        return
+    low, high, inc_low, inc_high = RANGES[key]
+    ok = (value >= low if inc_low else value > low) and (value <= high if inc_high else value < high)
+    if not ok:
+        lo, hi = ("[" if inc_low else "("), ("]" if inc_high else ")")
+        raise CorkitError(f"--set {key}={value} is out of range: it must lie in {lo}{low:g}, {high:g}{hi}")
+
+
+def coerce(key: str, value: Any, default: Any) -> Any:
+    """``value`` as the type of the field's ``default``, or a one-line error."""
+    def fail(what: str) -> CorkitError:
+        return CorkitError(f"--set {key}={value!r}: {what}")
+
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+        raise fail("expected true or false")
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
+            raise fail("expected an integer")
+        return int(value)
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise fail("expected a number")
+        if not math.isfinite(value):
+            raise fail("expected a finite number")
+        return float(value)
+    if isinstance(default, tuple):
+        if not isinstance(value, list):
+            raise fail("expected a list, e.g. [64, 64]")
+        return tuple(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise fail("expected a word")
+        return value
+    return value
 
 
 # ----------------------------------------------------------------- TOML output

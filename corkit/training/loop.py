@@ -15,8 +15,9 @@ import dataclasses
 import math
 import random
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -27,7 +28,7 @@ from corkit.errors import CorkitError
 from corkit.training import checkpoint as ckpt
 from corkit.training.collector import Collector, CollectStats
 from corkit.training.config import TrainConfig, algo_config, run_toml
-from corkit.training.metrics import MetricsLog
+from corkit.training.metrics import COLUMNS, MetricsLog
 from corkit.training.shaping import open_shaper
 
 Callback = Callable[[dict], None]
@@ -86,108 +87,127 @@ def _check_update(algo, stats: dict, iteration: int, last_ckpt: Path | None) -> 
                           f"({kept}); lower the learning rates or check the rewards")
 
 
+@dataclass
+class _Run:
+    """Everything one training session holds between iterations."""
+
+    config: TrainConfig
+    acfg: Any  # the algorithm's config dataclass
+    run_dir: Path
+    collector: Collector
+    algo: Any
+    buffer: RolloutBuffer
+    iterations: int
+    toml_text: str
+    counters: dict = field(default_factory=lambda: {
+        "iteration": 0, "env_steps": 0, "episodes": 0, "total_violations": 0, "total_cost": 0.0, "time_s": 0.0})
+    last_ckpt: Path | None = None
+
+
 def _run(config: TrainConfig, state: dict | None, callback: Callback | None) -> Path:
     config.validate()
-    spec = envs.spec(config.env_id)
-    cost_limit = spec.cost_threshold if config.cost_limit is None else float(config.cost_limit)
-    config.cost_limit = cost_limit
-    acfg = algo_config(config, cost_limit)
-    run_dir = Path(config.out)
+    config.cost_limit = envs.spec(config.env_id).cost_threshold if config.cost_limit is None \
+        else float(config.cost_limit)
+    acfg = algo_config(config, config.cost_limit)
     if config.torch_threads > 0:
         torch.set_num_threads(int(config.torch_threads))
     seed_everything(int(config.seed))
-
     trainer = state["trainer"] if state else {}
     collector = Collector(config.env_id, config.num_envs, int(config.seed), config.env_overrides,
                           episode_counters=trainer.get("episode_counters"))
     try:
-        if config.cor.enabled:
-            collector.shaper, store = open_shaper(
-                config.cor.store, collector.obs_dim, config.env_id, config.cor.mode, config.cor.lambda_r,
-                config.cor.lambda_c, expected_hash=config.cor.content_hash if state else None)
-            config.cor.content_hash = store.content_hash
-        algo = algos.get(config.algo)(collector.obs_dim, collector.act_dim, acfg)
-        n_per_env = max(1, math.ceil(acfg.n_steps / config.num_envs))
-        steps_per_iter = n_per_env * config.num_envs
-        iterations = max(1, math.ceil(config.steps / steps_per_iter))
-        buffer = RolloutBuffer(n_per_env, config.num_envs, collector.obs_dim, collector.act_dim)
-
-        toml_text = run_toml(config, acfg, __version__)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        fsio.write_text(run_dir / "config.toml", toml_text)
-        counters = {"iteration": 0, "env_steps": 0, "episodes": 0, "total_violations": 0,
-                    "total_cost": 0.0, "time_s": 0.0}
-        last_ckpt = None
-        if state:
-            if state["algo"] != config.algo or state["env_id"] != config.env_id:
-                raise CorkitError(f"checkpoint is for {state['algo']} on {state['env_id']}, but config.toml "
-                                  f"says {config.algo} on {config.env_id}")
-            try:
-                algo.load_state_dict(state["state"])
-            except (KeyError, RuntimeError, ValueError) as exc:
-                raise CorkitError(f"checkpoint does not fit the run's networks ({str(exc).splitlines()[0]})") from None
-            ckpt.restore_rng(state["rng"])
-            counters.update({k: trainer[k] for k in counters})
-            ckpt.clean_partial(run_dir)
-            last_ckpt = ckpt.checkpoint_path(run_dir, counters["iteration"])
-        metrics = MetricsLog(run_dir, config.tensorboard,
-                             resume_iteration=counters["iteration"] if state else None,
-                             purge_step=counters["env_steps"] + 1 if state else None)
+        run = _start(config, acfg, collector, state)
+        metrics = MetricsLog(run.run_dir, config.tensorboard,
+                             resume_iteration=run.counters["iteration"] if state else None,
+                             purge_step=run.counters["env_steps"] + 1 if state else None)
         try:
-            for iteration in range(counters["iteration"] + 1, iterations + 1):
-                t0 = time.perf_counter()
-                cor_before = collector.shaper.seconds if collector.shaper else 0.0
-                cs: CollectStats = collector.collect(algo, buffer)
-                batch = buffer.rollout()
-                _check_rollout(batch, iteration)
-                t1 = time.perf_counter()
-                stats = algo.update(batch)
-                update_s = time.perf_counter() - t1
-                _check_update(algo, stats, iteration, last_ckpt)
-
-                counters["iteration"] = iteration
-                counters["env_steps"] += cs.steps
-                counters["episodes"] += len(cs.episodes)
-                counters["total_violations"] += cs.violations
-                counters["total_cost"] += cs.raw_cost
-                counters["time_s"] += time.perf_counter() - t0
-                eps = cs.episodes
-                row = {
-                    "iteration": iteration, "env_steps": counters["env_steps"], "time_s": counters["time_s"],
-                    "ep_reward": _mean([e.reward for e in eps]), "ep_cost": _mean([e.cost for e in eps]),
-                    "ep_violations": _mean([e.violations for e in eps]),
-                    "ep_reward_shaped": _mean([e.reward_shaped for e in eps]),
-                    "ep_cost_shaped": _mean([e.cost_shaped for e in eps]),
-                    "ep_length": _mean([e.length for e in eps]), "episodes": counters["episodes"],
-                    "cost_rate": counters["total_cost"] / max(counters["env_steps"], 1),
-                    "total_violations": counters["total_violations"],
-                    "kl": stats.get("kl", math.nan), "entropy": stats.get("entropy", math.nan),
-                    "multiplier": stats.get("multiplier", math.nan),
-                    "value_loss": stats.get("value_loss", math.nan),
-                    "cost_value_loss": stats.get("cost_value_loss", math.nan),
-                    "cor_mean": cs.cor_sum / cs.steps if collector.shaper else math.nan,
-                    "steps_per_s": cs.steps / max(cs.seconds + update_s, 1e-9),
-                    "cost_estimate": stats.get("cost_estimate", math.nan), "case": stats.get("case", math.nan),
-                    "line_search_beta": stats.get("line_search_beta", math.nan),
-                    "collect_s": cs.seconds, "update_s": update_s,
-                    "cor_s": (collector.shaper.seconds - cor_before) if collector.shaper else 0.0,
-                    "cost_surrogate": stats.get("cost_surrogate", math.nan),
-                    "cost_std_estimate": stats.get("cost_std_estimate", math.nan),
-                }
+            for iteration in range(run.counters["iteration"] + 1, run.iterations + 1):
+                row = _iterate(run, iteration)
                 metrics.write(row)
-                if iteration % config.checkpoint_every == 0 or iteration == iterations:
-                    last_ckpt = _save(run_dir, config, acfg, algo, collector, counters, toml_text)
+                if iteration % config.checkpoint_every == 0 or iteration == run.iterations:
+                    run.last_ckpt = _save(run)
                 if callback is not None:
-                    callback({**row, "iterations": iterations})
+                    callback({**row, "iterations": run.iterations})
         finally:
             metrics.close()
     finally:
         collector.close()
-    return run_dir
+    return run.run_dir
 
 
-def _save(run_dir: Path, config: TrainConfig, acfg, algo, collector: Collector, counters: dict,
-          toml_text: str) -> Path:
+def _start(config: TrainConfig, acfg, collector: Collector, state: dict | None) -> _Run:
+    """Open the CoR store, build the algorithm, write config.toml; restore a checkpoint."""
+    if config.cor.enabled:
+        collector.shaper, store = open_shaper(
+            config.cor.store, collector.obs_dim, config.env_id, config.cor.mode, config.cor.lambda_r,
+            config.cor.lambda_c, expected_hash=config.cor.content_hash if state else None)
+        config.cor.content_hash = store.content_hash
+    algo = algos.get(config.algo)(collector.obs_dim, collector.act_dim, acfg)
+    n_per_env = max(1, math.ceil(acfg.n_steps / config.num_envs))
+    steps_per_iter = n_per_env * config.num_envs
+    run = _Run(config, acfg, Path(config.out), collector, algo,
+               RolloutBuffer(n_per_env, config.num_envs, collector.obs_dim, collector.act_dim),
+               iterations=max(1, math.ceil(config.steps / steps_per_iter)),
+               toml_text=run_toml(config, acfg, __version__))
+    run.run_dir.mkdir(parents=True, exist_ok=True)
+    fsio.write_text(run.run_dir / "config.toml", run.toml_text)
+    if state:
+        _restore(run, state)
+    return run
+
+
+def _restore(run: _Run, state: dict) -> None:
+    config = run.config
+    if state["algo"] != config.algo or state["env_id"] != config.env_id:
+        raise CorkitError(f"checkpoint is for {state['algo']} on {state['env_id']}, but config.toml "
+                          f"says {config.algo} on {config.env_id}")
+    try:
+        run.algo.load_state_dict(state["state"])
+    except (KeyError, RuntimeError, ValueError) as exc:
+        raise CorkitError(f"checkpoint does not fit the run's networks ({str(exc).splitlines()[0]})") from None
+    ckpt.restore_rng(state["rng"])
+    run.counters.update({k: state["trainer"][k] for k in run.counters})
+    ckpt.clean_partial(run.run_dir)
+    run.last_ckpt = ckpt.checkpoint_path(run.run_dir, run.counters["iteration"])
+
+
+def _iterate(run: _Run, iteration: int) -> dict[str, Any]:
+    """Collect one rollout, update the algorithm, advance the counters; the metrics row."""
+    shaper = run.collector.shaper
+    t0 = time.perf_counter()
+    cor_before = shaper.seconds if shaper else 0.0
+    cs: CollectStats = run.collector.collect(run.algo, run.buffer)
+    batch = run.buffer.rollout()
+    _check_rollout(batch, iteration)
+    t1 = time.perf_counter()
+    stats = run.algo.update(batch)
+    update_s = time.perf_counter() - t1
+    _check_update(run.algo, stats, iteration, run.last_ckpt)
+    c = run.counters
+    c["iteration"] = iteration
+    c["env_steps"] += cs.steps
+    c["episodes"] += len(cs.episodes)
+    c["total_violations"] += cs.violations
+    c["total_cost"] += cs.raw_cost
+    c["time_s"] += time.perf_counter() - t0
+    eps = cs.episodes
+    trainer_values = {
+        **{k: c[k] for k in ("iteration", "env_steps", "time_s", "episodes", "total_violations")},
+        **{f"ep_{k}": _mean([getattr(e, k) for e in eps])
+           for k in ("reward", "cost", "violations", "reward_shaped", "cost_shaped", "length")},
+        "cost_rate": c["total_cost"] / max(c["env_steps"], 1),
+        "cor_mean": cs.cor_sum / cs.steps if shaper else math.nan,
+        "steps_per_s": cs.steps / max(cs.seconds + update_s, 1e-9),
+        "collect_s": cs.seconds, "update_s": update_s,
+        "cor_s": (shaper.seconds - cor_before) if shaper else 0.0,
+    }
+    # every other column is the algorithm's own statistic of that name (NaN where it has none)
+    return {col: trainer_values[col] if col in trainer_values else stats.get(col, math.nan)
+            for col in COLUMNS}
+
+
+def _save(run: _Run) -> Path:
+    config, acfg, algo, collector, counters = run.config, run.acfg, run.algo, run.collector, run.counters
     policy_meta = {
         "obs_dim": collector.obs_dim, "act_dim": collector.act_dim,
         "action_low": torch.from_numpy(collector.action_low.copy()),
@@ -201,6 +221,6 @@ def _save(run_dir: Path, config: TrainConfig, acfg, algo, collector: Collector, 
         "algo": config.algo, "env_id": config.env_id, "policy": policy_meta, "algo_config": algo_table,
         "state": algo.state_dict(), "rng": ckpt.capture_rng(),
         "trainer": {**counters, "episode_counters": collector.episode_counters},
-        "config_toml": toml_text,
+        "config_toml": run.toml_text,
     }
-    return ckpt.save(run_dir, counters["iteration"], payload, keep=config.keep_checkpoints)
+    return ckpt.save(run.run_dir, counters["iteration"], payload, keep=config.keep_checkpoints)

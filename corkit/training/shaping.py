@@ -49,6 +49,11 @@ class CorShaper:
         self.lambda_c = float(lambda_c) if mode in ("both", "cost") else 0.0
         self.seconds = 0.0
 
+    def shape(self, rewards, costs, cor):
+        """The paper's Safe CoR shaping, the one place it is computed: ``(r + λr·CoR,
+        c + λc·CoR)``. Works on arrays (per step) and on sums (an episode's Σr, Σc, ΣCoR)."""
+        return rewards + self.lambda_r * cor, costs + self.lambda_c * cor
+
     def cor(self, states: np.ndarray) -> np.ndarray:
         start = time.perf_counter()
         values = np.asarray(self.store.cor(np.ascontiguousarray(states, dtype=np.float32)), dtype=np.float64)

@@ -36,8 +36,8 @@ def test_eval_run_prints_table_and_writes_eval_json(cli, run_dir):
 
 
 def test_eval_json_to_stdout_is_deterministic(cli, run_dir):
-    a = cli("eval", "--run", run_dir, "-n", "3", "--json", "-", "--no-save")
-    b = cli("eval", "--run", run_dir, "-n", "3", "--json", "-", "--num-envs", "1", "--no-save")
+    a = cli("eval", "--run", run_dir, "-n", "3", "--json", "--no-save")
+    b = cli("eval", "--run", run_dir, "-n", "3", "--json", "--num-envs", "1", "--no-save")
     assert a.exit_code == 0 and b.exit_code == 0, a.output + b.output
     assert a.stdout.startswith("{")  # no blank line from the (hidden) progress bar
     pa, pb = json.loads(a.output), json.loads(b.output)
@@ -50,11 +50,11 @@ def test_eval_bad_inputs(cli, run_dir, tmp_path):
     assert "has no checkpoints" in one_error_line(cli("eval", "--run", tmp_path / "bare"))
     assert "unknown task id 'nope'" in one_error_line(cli("eval", "--run", run_dir, "--env", "nope"))
     assert "exactly one of" in one_error_line(cli("eval"))
-    # an unwritable --json is refused before any episode runs, and nothing is written
-    assert "is a folder; give a file path" in one_error_line(cli("eval", "--run", run_dir, "--json", tmp_path))
+    # an unwritable --out is refused before any episode runs, and nothing is written
+    assert "is a folder; give a file path" in one_error_line(cli("eval", "--run", run_dir, "--out", tmp_path))
     (tmp_path / "afile").write_text("x")
-    line = one_error_line(cli("eval", "--run", run_dir, "--json", tmp_path / "afile" / "e.json"))
-    assert "is not a writable folder; choose another --json" in line
+    line = one_error_line(cli("eval", "--run", run_dir, "--out", tmp_path / "afile" / "e.json"))
+    assert "is not a writable folder; choose another --out" in line
     assert not (run_dir / "eval.json").exists()
 
 
@@ -78,7 +78,7 @@ def test_eval_dataset_per_expert_kind(cli, monkeypatch):
     res = cli("eval", "--dataset", "demo@v1")
     assert res.exit_code == 0, res.output
     assert "Reward expert" in res.output and "Safe expert" in res.output and "-22 ± 2.8" in res.output
-    res = cli("eval", "--dataset", "demo@v1", "--json", "-")
+    res = cli("eval", "--dataset", "demo@v1", "--json")
     assert json.loads(res.output)["experts"]["reward_expert"]["score"]["mean"] == 30.0 - 5 * 40.0
 
 

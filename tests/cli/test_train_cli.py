@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from corkit import algos
 from corkit.training import metrics as metrics_mod
 from corkit.training import shaping
 from cli_helpers import json_output, one_error_line
@@ -13,7 +14,10 @@ TINY = ["--set", "n_steps=100", "--set", "hidden_sizes=[16, 16]", "--set", "valu
 def test_unknown_algorithm_lists_the_known_ones(cli, tmp_path):
     line = one_error_line(cli("train", "--algo", "sac", "--env", "toy-cmdp", "--steps", "100",
                               "--out", tmp_path / "r"))
-    assert "unknown algorithm 'sac'; known algorithms: cpo, ppo-lag, trc, trpo" in line
+    assert f"unknown algorithm 'sac'; known algorithms: {', '.join(algos.names())}" in line
+    assert {"sdac", "offtrc", "sac-lag", "bc-sac", "wcsac"} <= set(algos.names())
+    # the algorithm is checked before the options it would need
+    assert "unknown algorithm 'nope'" in one_error_line(cli("train", "--algo", "nope"))
 
 
 def test_missing_options_and_bad_cor_flags(cli, tmp_path, monkeypatch):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from corkit.algos.buffers import ReplayBuffer, Rollout, RolloutBuffer, gae, variance_gae
+from corkit.algos.buffers import Rollout, RolloutBuffer, gae, variance_gae
 
 
 def test_gae_matches_hand_computation_with_truncation_and_termination():
@@ -99,29 +99,6 @@ def test_rollout_buffer_shapes_order_and_limits():
     assert buf.pos == 0 and not buf.full
 
 
-def test_replay_buffer_wraps_and_round_trips():
-    buf = RolloutBuffer(4, 2, 2, 1)
-    _fill(buf)
-    replay = ReplayBuffer(capacity=10, obs_dim=2, act_dim=1)
-    replay.add_rollout(buf.rollout())
-    assert len(replay) == 8
-    buf.reset()
-    _fill(buf, offset=100.0)
-    replay.add_rollout(buf.rollout())
-    assert len(replay) == 10 and replay.pos == 6
-    # Rollout 2 (8 transitions) went to slots 8, 9, 0 … 5: only slots 6, 7 (t = 3) are left of rollout 1.
-    np.testing.assert_array_equal(replay.obs[:, 0], [101, 101, 102, 102, 103, 103, 3, 3, 100, 100])
-    batch = replay.sample(5, generator=torch.Generator().manual_seed(0))
-    assert batch["obs"].shape == (5, 2) and batch["rewards"].shape == (5,)
-    other = ReplayBuffer(10, 2, 1)
-    other.load_state_dict(replay.state_dict())
-    for name in ReplayBuffer.FIELDS:
-        np.testing.assert_array_equal(getattr(other, name), getattr(replay, name))
-    assert (other.pos, other.size) == (replay.pos, replay.size)
-    with pytest.raises(RuntimeError, match="empty"):
-        ReplayBuffer(3, 2, 1).sample(1)
-
-
 def test_rollout_dataclass_flat_keeps_trailing_dims():
     ro = Rollout(*(np.zeros(s) for s in [(2, 3, 4), (2, 3, 1), (2, 3), (2, 3), (2, 3), (2, 3), (2, 3, 4)]))
     assert ro.flat("actions").shape == (6, 1)
@@ -145,3 +122,16 @@ def test_variance_gae_bootstraps_on_truncation_and_cuts_the_trace():
     adv_t, _ = variance_gae(costs, v, nv, var, nvar, dones, dones, gamma, lam)
     d1_t = 2.0**2 - 1.5**2 - 0.2
     np.testing.assert_allclose(adv_t[:, 0], [d0 + 0.2025 * d1_t, d1_t, d2], rtol=1e-12)
+
+
+def test_rollout_buffer_stacks_explore_extras_per_step():
+    buf = RolloutBuffer(n_steps_per_env=3, num_envs=2, obs_dim=1, act_dim=1)
+    z = np.zeros((2, 1), np.float32)
+    for t in range(3):
+        extras = {"logp": np.array([t, -t], np.float64), "u": np.full((2, 1), t, np.float32)}
+        buf.add(z, z, np.zeros(2), np.zeros(2), np.zeros(2, bool), np.zeros(2, bool), z, extras)
+    r = buf.rollout()
+    np.testing.assert_array_equal(r.extras["logp"], [[0, 0], [1, -1], [2, -2]])
+    assert r.extras["u"].shape == (3, 2, 1) and r.extras["u"].dtype == np.float32
+    buf.extras["logp"][0, 0] = 99.0  # the rollout holds copies
+    assert r.extras["logp"][0, 0] == 0.0

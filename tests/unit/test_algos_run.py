@@ -34,9 +34,9 @@ def params(algo):
     return {f"{n}.{k}": v.clone() for n, m in algo.nets.items() for k, v in m.state_dict().items()}
 
 
-def test_registry_lists_the_four_algorithms_and_rejects_others():
-    assert algos.names() == ["cpo", "ppo-lag", "trc", "trpo"]
-    with pytest.raises(UnknownIdError, match="known algorithms: cpo, ppo-lag, trc, trpo"):
+def test_registry_lists_every_algorithm_and_rejects_others():
+    assert algos.names() == ["bc-sac", "cpo", "offtrc", "ppo-lag", "sac-lag", "sdac", "trc", "trpo", "wcsac"]
+    with pytest.raises(UnknownIdError, match="known algorithms: bc-sac, cpo, offtrc, ppo-lag, sac-lag, sdac"):
         algos.get("sac")
 
 

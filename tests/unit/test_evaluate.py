@@ -218,7 +218,7 @@ def test_eval_on_another_task_writes_its_own_file(fake_run, monkeypatch, tmp_pat
     run, _ = fake_run
     monkeypatch.setitem(envs.registry._REGISTRY, "toy-long", EnvSpec(
         "toy-long", "corkit.envs.toy:ToyCMDP", 2, 1, 0.25, 80, "test", "toy", {"horizon": 80}))
-    out = run_eval(EvalConfig(run=run, env="toy-long", episodes=2, json_path=tmp_path / "x.json"))
+    out = run_eval(EvalConfig(run=run, env="toy-long", episodes=2, out=tmp_path / "x.json"))
     assert out.written == [run / "eval-toy-long.json", tmp_path / "x.json"]
     payload = json.loads((tmp_path / "x.json").read_text())
     assert payload["env"] == "toy-long" and payload["policy_env"] == "toy-cmdp"
@@ -273,7 +273,7 @@ def test_eval_dataset_payload(monkeypatch, tmp_path):
         episodes = episodes_frame()
 
     monkeypatch.setattr("corkit.evaluate.experts.load_dataset", lambda ref, root=None: FakeDataset())
-    out = run_eval(EvalConfig(dataset="demo@v1", json_path=tmp_path / "d.json"))
+    out = run_eval(EvalConfig(dataset="demo@v1", out=tmp_path / "d.json"))
     payload = json.loads((tmp_path / "d.json").read_text())
     assert payload == out.payload and payload["env"] == "toy-cmdp" and payload["episodes"] == 5
     assert payload["episode_cost_limit"] == 12.5

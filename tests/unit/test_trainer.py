@@ -163,7 +163,7 @@ def test_seeded_runs_are_identical_and_seeds_matter(tmp_path):
 
 
 def test_bad_training_input(tmp_path):
-    with pytest.raises(CorkitError, match="unknown algorithm 'sac'; known algorithms: cpo, ppo-lag, trc, trpo"):
+    with pytest.raises(CorkitError, match="unknown algorithm 'sac'; known algorithms: bc-sac, cpo, offtrc, "):
         train(tiny(tmp_path, algo="sac"))
     with pytest.raises(CorkitError, match="unknown hyperparameter 'max_kll' for trpo"):
         train(tiny(tmp_path, algo="trpo", algo_overrides={"max_kll": 1}))
