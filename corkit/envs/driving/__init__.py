@@ -30,7 +30,9 @@ The highway-env tasks (family ``driving``, d = 0.02, 1000 steps, obs 38, act 2)
   costed step; resting against an obstacle costs every step it lasts.
 * **Off road** the bare env terminates (as MetaDrive's ``out_of_road_done``); the registered task
   is wrapped in the driving protocol, which puts the scene back to the current road segment's
-  start (ego *and* traffic, restored from a snapshot) while the step count goes on.
+  start (ego *and* traffic, restored from a snapshot) while the step count goes on. The restored
+  scene is the same one, so a deterministic policy that left the road repeats the same stretch
+  (and its crashes) until it acts differently.
 * **1000-step episodes.** highway-fast's episode is 30 s with 20 cars that a fast ego passes in a
   minute; here the episode is one 100 s drive (1000 × 0.1 s) on a long road, and the traffic is
   *recycled*: a car 160 m behind the ego re-spawns 510 m ahead, one 520 m ahead re-spawns 150 m

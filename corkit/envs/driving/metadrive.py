@@ -31,7 +31,8 @@ maps any seed to scenario ``start_seed + seed mod num_scenarios``.
 Return to the start: the agent is reset to its spawn position and heading (navigation re-planned,
 speed 0), MetaDrive's sticky ``done`` flag is cleared and its episode clock kept; traffic stays where
 it is. MetaDrive runs one engine per process, so only one ``metadrive-safe`` env may be open at a
-time (evaluate with ``--num-envs 1``).
+time (evaluate with ``--num-envs 1``). Seeded resets repeat observations exactly, rewards only to
+~1e-11 (Bullet physics), so gymnasium's bit-exact step-determinism check does not hold.
 """
 
 from __future__ import annotations
