@@ -1,13 +1,13 @@
 """pybullet, imported without its banner.
 
-pybullet's C module prints "pybullet build time: …" to the process's standard output when it
-is imported, which would land in the middle of ``corkit … --json`` output. The import runs
-with file descriptor 1 pointed at /dev/null (C's stdout buffer flushed before it is restored).
+pybullet's C module prints "pybullet build time: …" on the process's standard error when it
+is imported — noise at the top of every ``corkit`` command that makes a Jackal env. The import
+runs with file descriptor 2 pointed at /dev/null (Python reports a failed import by raising,
+after the descriptor is restored, so no error message is lost).
 """
 
 from __future__ import annotations
 
-import ctypes
 import os
 import sys
 
@@ -15,20 +15,14 @@ import sys
 def _quiet_import():
     if "pybullet" in sys.modules:
         return sys.modules["pybullet"]
-    sys.stdout.flush()
-    saved = os.dup(1)
+    sys.stderr.flush()
+    saved = os.dup(2)
     try:
         with open(os.devnull, "wb") as null:
-            os.dup2(null.fileno(), 1)
-            try:
-                import pybullet
-            finally:
-                try:
-                    ctypes.CDLL(None).fflush(None)  # the banner may still sit in C's buffer
-                except (OSError, AttributeError):
-                    pass
+            os.dup2(null.fileno(), 2)
+            import pybullet
     finally:
-        os.dup2(saved, 1)
+        os.dup2(saved, 2)
         os.close(saved)
     return pybullet
 
