@@ -28,6 +28,7 @@ neighbour search is O(vehicles²).
 from __future__ import annotations
 
 import cProfile
+import importlib.util
 import os
 import pstats
 import time
@@ -140,14 +141,12 @@ def profile_env(env, actions: np.ndarray) -> dict[str, float]:
     total = time.perf_counter() - t0
     prof.disable()
     stats = pstats.Stats(prof).stats  # (file, line, function) → (cc, nc, tt, ct, callers)
-    shares: dict[str, float] = {}
+    profiled = sum(v[2] for v in stats.values()) or total  # the profiler-inflated total
+    out = {}
     for label, where, funcs in _BUCKETS:
-        ct = sum(v[3] for (f, _, name), v in stats.items()
-                 if name in funcs and where in f.replace(os.sep, "/"))
+        ct = sum(v[3] for (f, _, name), v in stats.items() if name in funcs and where in f.replace(os.sep, "/"))
         if ct > 0:
-            shares[label] = ct
-    profiled = sum(v[2] for v in stats.values()) or total  # profiler-inflated total
-    out = {k: v / profiled for k, v in shares.items()}
+            out[label] = ct / profiled
     out["other (Python glue, corkit reward/cost, wrapper)"] = max(0.0, 1.0 - sum(out.values()))
     return out
 
@@ -155,19 +154,32 @@ def profile_env(env, actions: np.ndarray) -> dict[str, float]:
 # --------------------------------------------------------------------------- the bench
 
 
-def run_driving_bench(cfg: DrivingBenchConfig, on_progress: Callable[[int], None] | None = None) -> dict:
-    """Steps/s of each task and of its raw highway-env env; ratio; profile summaries."""
+def _check(cfg: DrivingBenchConfig) -> list[str]:
     if cfg.steps < 1 or cfg.rounds < 1 or cfg.profile_steps < 0:
         raise CorkitError("bench driving: steps and rounds must be positive, profile steps non-negative")
     tasks = list(cfg.tasks) if cfg.tasks else list(DRIVING_TASKS)
-    for t in tasks:
-        if t not in DRIVING_TASKS:
-            raise CorkitError(f"bench driving measures the highway-env tasks; '{t}' is not one "
-                              f"(choose from {', '.join(DRIVING_TASKS)})")
-    try:
-        import highway_env  # noqa: F401
-    except ModuleNotFoundError:
-        raise CorkitError("bench driving needs highway-env; install it with: pip install 'corkit[driving]'") from None
+    bad = [t for t in tasks if t not in DRIVING_TASKS]
+    if bad:
+        raise CorkitError(f"bench driving measures the highway-env tasks; '{bad[0]}' is not one "
+                          f"(choose from {', '.join(DRIVING_TASKS)})")
+    if importlib.util.find_spec("highway_env") is None:
+        raise CorkitError("bench driving needs highway-env; install it with: pip install 'corkit[driving]'")
+    return tasks
+
+
+def _pair_rows(task: str, timed: dict[str, _Timed]) -> list[dict]:
+    """The raw reference's row and the task's, with the task's ratios."""
+    task_row, raw_row = timed[task].row(task), timed[f"raw:{task}"].row(f"raw highway-env ({task} config)")
+    task_row["ratio_vs_raw"] = task_row["steps_per_s"] / max(raw_row["steps_per_s"], 1e-12)
+    task_row["ratio_vs_raw_all_rounds"] = (task_row["steps_per_s_all_rounds"]
+                                          / max(raw_row["steps_per_s_all_rounds"], 1e-12))
+    raw_row["ratio_vs_raw"] = raw_row["ratio_vs_raw_all_rounds"] = 1.0
+    return [raw_row, task_row]
+
+
+def run_driving_bench(cfg: DrivingBenchConfig, on_progress: Callable[[int], None] | None = None) -> dict:
+    """Steps/s of each task and of its raw highway-env env; ratio; profile summaries."""
+    tasks = _check(cfg)
     load_before = os.getloadavg()[0]
     timed: dict[str, _Timed] = {}
     for t in tasks:
@@ -182,25 +194,20 @@ def run_driving_bench(cfg: DrivingBenchConfig, on_progress: Callable[[int], None
             runner.run(actions[lo:hi])
             if on_progress is not None:
                 on_progress(hi - lo)
-    rows, ratios, profiles = [], {}, {}
-    for t in tasks:
-        task_row, raw_row = timed[t].row(t), timed[f"raw:{t}"].row(f"raw highway-env ({t} config)")
-        ratios[t] = task_row["steps_per_s"] / max(raw_row["steps_per_s"], 1e-12)
-        task_row["ratio_vs_raw"] = ratios[t]
-        task_row["ratio_vs_raw_all_rounds"] = (task_row["steps_per_s_all_rounds"]
-                                              / max(raw_row["steps_per_s_all_rounds"], 1e-12))
-        raw_row["ratio_vs_raw"] = raw_row["ratio_vs_raw_all_rounds"] = 1.0
-        rows += [raw_row, task_row]
-        if cfg.profile_steps:
-            prof_actions = _actions(cfg.profile_steps, cfg.seed + 1)
-            profiles[t] = profile_env(timed[t].env, prof_actions)
-            profiles[f"raw highway-env ({t} config)"] = profile_env(timed[f"raw:{t}"].env, prof_actions)
+    rows = [row for t in tasks for row in _pair_rows(t, timed)]
     if cfg.context:
         rows.append(timed["raw:highway-fast-v0"].row("stock highway-fast-v0 (1 Hz, 5 frames/step)"))
+    profiles = {}
+    if cfg.profile_steps:
+        prof_actions = _actions(cfg.profile_steps, cfg.seed + 1)
+        for t in tasks:
+            profiles[t] = profile_env(timed[t].env, prof_actions)
+            profiles[f"raw highway-env ({t} config)"] = profile_env(timed[f"raw:{t}"].env, prof_actions)
     for runner in timed.values():
         runner.env.close()
     return {
-        "steps": cfg.steps, "rounds": cfg.rounds, "rows": rows, "ratios": ratios, "profiles": profiles,
+        "steps": cfg.steps, "rounds": cfg.rounds, "rows": rows,
+        "ratios": {r["env"]: r["ratio_vs_raw"] for r in rows if r["env"] in tasks}, "profiles": profiles,
         "load_avg_before": load_before, "load_avg_after": os.getloadavg()[0], "cpu_count": os.cpu_count(),
     }
 
