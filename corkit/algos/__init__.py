@@ -20,6 +20,8 @@ _ALGORITHMS = {
     "sdac": "corkit.algos.sdac:SDAC",
     "offtrc": "corkit.algos.offtrc:OffTRC",
     "sac-lag": "corkit.algos.sac_lag:SACLag",
+    "bc-sac": "corkit.algos.bc_sac:BCSAC",
+    "wcsac": "corkit.algos.wcsac:WCSAC",
 }
 
 

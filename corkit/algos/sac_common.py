@@ -34,9 +34,10 @@ carry over), so ``n_steps`` collected steps between ``update`` calls give
 blocks. The replay is created at the first rollout, when the number of envs is known; it
 holds ``replay_size // num_envs`` transitions per env.
 
-**Policy.** :class:`TanhGaussianActor`: a state-dependent Gaussian over u, squashed a = tanh(u)
-into [−1, 1]; log π(a|s) = log N(u; μ, σ) − Σ log(1 − tanh²u), computed stably as
-log(1 − tanh²u) = 2·(log 2 − u − softplus(−2u)). Noise comes from the algorithm's own
+**Policy.** The off-policy family's tanh-Gaussian policy
+(:class:`corkit.algos.squashed.TanhGaussianPolicy`: a = tanh(u), u ~ N(μ(s), σ(s)),
+log π(a|s) = log N(u; μ, σ) − Σ log(1 − tanh²u)); SAC differentiates through the sample
+ã = tanh(μ + σ·ε) (the reparameterisation trick). Its noise comes from the algorithm's own
 ``torch.Generator`` so that a run and a resumed run draw the same samples.
 """
 
@@ -53,10 +54,8 @@ from torch import nn
 from corkit.algos.buffers import Rollout
 from corkit.algos.nets import mlp
 from corkit.algos.replay import SegmentReplay
+from corkit.algos.squashed import TanhGaussianPolicy
 from corkit.errors import CorkitError
-
-LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
-
 
 def require(ok: bool, message: str) -> None:
     """Config validation: a one-line CorkitError when ``ok`` is false."""
@@ -64,10 +63,10 @@ def require(ok: bool, message: str) -> None:
         raise CorkitError(message)
 
 
-def check_hidden_sizes(name: str, hidden: Sequence[int]) -> tuple[int, ...]:
+def check_hidden_sizes(hidden: Sequence[int]) -> tuple[int, ...]:
     sizes = tuple(int(h) for h in hidden)
     require(len(sizes) >= 1 and all(h >= 1 for h in sizes),
-            f"{name}: hidden_sizes must be one or more positive layer widths (got {list(hidden)})")
+            f"hidden_sizes must be one or more positive layer widths (got {list(hidden)})")
     return sizes
 
 
@@ -126,44 +125,6 @@ class QEnsemble(nn.Module):
     def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         x = torch.cat([obs, actions], dim=-1)
         return torch.stack([net(x).squeeze(-1) for net in self.nets])
-
-
-def tanh_log_det(u: torch.Tensor) -> torch.Tensor:
-    """Σ log(1 − tanh²u) over the last axis, without cancellation for large |u|."""
-    return (2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))).sum(-1)
-
-
-class TanhGaussianActor(nn.Module):
-    """obs → (μ, log σ) by one MLP; a = tanh(μ + σ·ε). Until ``corkit/algos/squashed.py``
-    (the shared tanh-Gaussian policy) lands, the SAC family uses this one."""
-
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256), activation: str = "relu"):
-        super().__init__()
-        self.act_dim = int(act_dim)
-        self.net = mlp(obs_dim, hidden, 2 * act_dim, activation, out_gain=0.01)
-
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, log_std = self.net(obs).split(self.act_dim, dim=-1)
-        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
-
-    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None
-               ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reparameterised (a, log π(a|s)); gradients flow through a."""
-        mean, log_std = self(obs)
-        eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
-        u = mean + log_std.exp() * eps
-        logp = (-0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1) - tanh_log_det(u)
-        return torch.tanh(u), logp
-
-    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self(obs)[0])
-
-    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor, clip: float = 1e-6) -> torch.Tensor:
-        """log π(a|s) of given actions in [−1, 1], at u = atanh(a clipped to ±(1 − clip))."""
-        mean, log_std = self(obs)
-        u = torch.atanh(actions.clamp(-1.0 + clip, 1.0 - clip))
-        z = (u - mean) / log_std.exp()
-        return (-0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1) - tanh_log_det(u)
 
 
 # ------------------------------------------------------------------ temperature
@@ -354,10 +315,10 @@ class SACCore:
         c = config
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), c
         self.generator = make_generator()
-        self.actor = TanhGaussianActor(obs_dim, act_dim, c.hidden_sizes, c.activation)
+        self.actor = TanhGaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init)
         self.nets: dict[str, nn.Module] = {"policy": self.actor}
         self.optimizers: dict[str, torch.optim.Optimizer] = {
-            "policy": torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)}
+            "policy": torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, foreach=True)}
         self.targets: dict[str, str] = {}  # target net name → online net name
         self.q = self.add_critic("q", QEnsemble(obs_dim, act_dim, c.hidden_sizes, 2, c.activation), c.critic_lr)
         self.temperature = EntropyTemperature(c.alpha_init, c.alpha_lr, c.target_entropy_per_dim * act_dim)
@@ -369,13 +330,20 @@ class SACCore:
         self.nets[name] = net
         self.nets[f"{name}_target"] = frozen_copy(net)
         self.targets[f"{name}_target"] = name
-        self.optimizers[name] = torch.optim.Adam(net.parameters(), lr=lr)
+        self.optimizers[name] = torch.optim.Adam(net.parameters(), lr=lr, foreach=True)
         return net
 
     def target(self, name: str) -> nn.Module:
         return self.nets[f"{name}_target"]
 
     # ----------------------------------------------------------------- acting
+    def sample_policy(self, obs: torch.Tensor, generator: torch.Generator | None = None
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised (ã, log π(ã|s)): gradients flow through ã = tanh(μ + σε). The
+        generator defaults to the algorithm's own."""
+        b = self.actor.behaviour(obs, self.generator if generator is None else generator)
+        return torch.tanh(b["u"]), b["logp"]
+
     @torch.no_grad()
     def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Collection actions (N, act_dim) in [−1, 1]: uniform during the warm-up, then π samples."""
@@ -383,7 +351,7 @@ class SACCore:
         if self.experience.warming_up:
             a = uniform_actions(x.shape[0], self.act_dim, self.generator)
         else:
-            a, _ = self.actor.sample(x, self.generator)
+            a, _ = self.sample_policy(x)
         return a.numpy(), {}
 
     @torch.no_grad()
@@ -392,7 +360,11 @@ class SACCore:
         x = torch.as_tensor(np.asarray(obs, np.float32))
         single = x.ndim == 1
         x = x.reshape(-1, self.obs_dim)
-        a = (self.actor.deterministic(x) if deterministic else self.actor.sample(x)[0]).numpy()
+        if deterministic:
+            a = torch.tanh(self.actor(x)[0])
+        else:
+            a = torch.tanh(self.actor.behaviour(x)["u"])  # torch's global generator
+        a = a.numpy()
         return a[0] if single else a
 
     # ----------------------------------------------------------------- learning
@@ -411,19 +383,21 @@ class SACCore:
     @torch.no_grad()
     def reward_target(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(soft Bellman target of the reward critics, the a′ ~ π(·|s′) it used)."""
-        next_a, next_logp = self.actor.sample(batch["next_obs"], self.generator)
+        next_a, next_logp = self.sample_policy(batch["next_obs"])
         next_q = self.target("q")(batch["next_obs"], next_a).min(0).values
         y = soft_bellman_target(batch["rewards"], batch["terminated"], next_q, next_logp, self.config.gamma,
                                 self.temperature.value)
         return y, next_a
 
     def optimise(self, name: str, loss: torch.Tensor) -> None:
-        """One Adam step of net ``name`` on ``loss`` (gradient norm clipped if configured)."""
-        opt = self.optimizers[name]
+        """One Adam step of net ``name`` on ``loss`` (gradient norm clipped if configured).
+        Gradients are computed for that net's parameters only: the actor's loss runs through
+        the critics, whose weights it must neither move nor spend a backward pass on."""
+        opt, params = self.optimizers[name], list(self.nets[name].parameters())
         opt.zero_grad()
-        loss.backward()
+        loss.backward(inputs=params)
         if self.config.max_grad_norm > 0:
-            torch.nn.utils.clip_grad_norm_(self.nets[name].parameters(), self.config.max_grad_norm)
+            torch.nn.utils.clip_grad_norm_(params, self.config.max_grad_norm)
         opt.step()
 
     def fit_ensemble(self, name: str, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor) -> float:
@@ -441,25 +415,18 @@ class SACCore:
     def actor_step(self, obs: torch.Tensor, penalty: Callable[[torch.Tensor], torch.Tensor], scale: float = 1.0,
                    bonus: Callable[[], torch.Tensor] | None = None) -> dict[str, float]:
         """One actor step on  scale · ( E[α·log π(ã|s) − min_i Q_i(s, ã) + penalty(ã)] − bonus ),
-        ã ~ π(·|s) reparameterised, the critics frozen; then the temperature and the polyak
+        ã ~ π(·|s) reparameterised, the critics held fixed; then the temperature and the polyak
         targets. ``penalty(ã)`` is the per-state cost term (λ·Q_c, or WCSAC's CVaR term),
         ``bonus()`` an optional reward-side scalar (BC-SAC's w·E_D[log π(a|s)])."""
-        critics = [self.nets[n] for n in self.targets.values()]
-        for net in critics:
-            net.requires_grad_(False)
-        try:
-            a, logp = self.actor.sample(obs, self.generator)
-            q_pi = self.q(obs, a).min(0).values
-            pen = penalty(a)
-            bracket = (self.temperature.value * logp - q_pi + pen).mean()
-            bc = bonus() if bonus is not None else None
-            if bc is not None:
-                bracket = bracket - bc
-            loss = scale * bracket
-            self.optimise("policy", loss)
-        finally:
-            for net in critics:
-                net.requires_grad_(True)
+        a, logp = self.sample_policy(obs)
+        q_pi = self.q(obs, a).min(0).values
+        pen = penalty(a)
+        bracket = (self.temperature.value * logp - q_pi + pen).mean()
+        bc = bonus() if bonus is not None else None
+        if bc is not None:
+            bracket = bracket - bc
+        loss = scale * bracket
+        self.optimise("policy", loss)  # gradients for the actor only: the critics stay as they are
         self.temperature.update(logp)
         for target, source in self.targets.items():
             polyak_update(self.nets[target], self.nets[source], self.config.tau)

@@ -73,6 +73,7 @@ class SACLagConfig:
     batch_size: int = 256
     hidden_sizes: tuple[int, ...] = (256, 256)
     activation: str = "relu"
+    log_std_init: float = 0.0           # the first policy: u ~ N(0, 1) whatever the state
     gamma: float = 0.99
     tau: float = 0.005                  # polyak: θ̄ ← (1 − τ)θ̄ + τθ
     actor_lr: float = 3e-4
@@ -92,7 +93,7 @@ class SACLagConfig:
     pid_kd: float = 0.1
 
     def __post_init__(self) -> None:
-        self.hidden_sizes = check_hidden_sizes("sac-lag", self.hidden_sizes)
+        self.hidden_sizes = check_hidden_sizes(self.hidden_sizes)
         validate_sac_fields(self)
         require(self.cost_critics in (1, 2), f"cost_critics must be 1 or 2 (got {self.cost_critics})")
         require(self.multiplier in MULTIPLIERS,

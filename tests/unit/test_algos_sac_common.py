@@ -11,8 +11,9 @@ from corkit import envs
 from corkit.algos.buffers import Rollout
 from corkit.algos.lagrange import LagrangeMultiplier
 from corkit.algos.pid_lagrange import PIDLagrangeMultiplier
-from corkit.algos.sac_common import (EntropyTemperature, EpisodeCosts, Experience, QEnsemble, TanhGaussianActor,
-                                     finished_episodes, polyak_update, soft_bellman_target, tanh_log_det)
+from corkit.algos.sac_common import (EntropyTemperature, EpisodeCosts, Experience, QEnsemble, SACCore,
+                                     finished_episodes, polyak_update, soft_bellman_target)
+from corkit.algos.sac_lag import SACLagConfig
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
@@ -109,23 +110,21 @@ def test_temperature_state_round_trip():
 
 
 # ----------------------------------------------------------------- actor
-def test_actor_log_prob_matches_change_of_variables_and_samples():
+def test_policy_samples_are_reparameterised_with_the_change_of_variables_log_prob():
     torch.manual_seed(0)
-    actor = TanhGaussianActor(3, 2, (8,))
+    sac = SACCore(3, 2, SACLagConfig(hidden_sizes=(8,)))
     obs = torch.randn(5, 3)
-    gen = torch.Generator().manual_seed(1)
-    a, logp = actor.sample(obs, gen)
+    a, logp = sac.sample_policy(obs, torch.Generator().manual_seed(1))
     assert a.shape == (5, 2) and torch.all(a.abs() < 1)
-    # log π(a) = log N(u; μ, σ) − Σ log(1 − tanh² u), with u = atanh(a), by torch.distributions
-    mean, log_std = actor(obs)
+    # log π(a) = log N(u; μ, σ) − Σ log(1 − tanh² u), u = atanh(a), by torch.distributions
+    mean, log_std = sac.actor(obs)
     u = torch.atanh(a)
     brute = torch.distributions.Normal(mean, log_std.exp()).log_prob(u).sum(-1) - torch.log(1 - a**2).sum(-1)
     torch.testing.assert_close(logp, brute, rtol=1e-4, atol=1e-4)
-    torch.testing.assert_close(actor.log_prob(obs, a), logp, rtol=1e-4, atol=1e-4)
-    # the stable log-det agrees with the naive formula where the naive one is accurate
-    u = torch.linspace(-3, 3, 13).reshape(-1, 1)
-    torch.testing.assert_close(tanh_log_det(u), torch.log(1 - torch.tanh(u) ** 2).sum(-1), rtol=1e-5, atol=1e-5)
-    assert torch.isfinite(tanh_log_det(torch.tensor([[50.0, -50.0]]))).all()
+    a.sum().backward()  # gradients reach the policy through the sample
+    assert all(p.grad is not None and torch.any(p.grad != 0) for p in sac.actor.parameters())
+    a2, _ = sac.sample_policy(obs, torch.Generator().manual_seed(1))
+    torch.testing.assert_close(a2, a.detach())  # same generator state, same sample
 
 
 # ----------------------------------------------------------------- multipliers

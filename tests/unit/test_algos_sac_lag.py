@@ -120,7 +120,7 @@ def test_actor_loss_is_the_lagrangian_divided_by_one_plus_lambda():
     obs = torch.randn(32, 2)
     lam, alpha = 3.0, sac.temperature.value
     state = sac.generator.get_state()
-    a, logp = sac.actor.sample(obs, sac.generator)
+    a, logp = sac.sample_policy(obs)
     with torch.no_grad():
         expected = (alpha * logp - sac.q(obs, a).min(0).values + lam * algo.cost_q(obs, a)[0]).mean() / (1 + lam)
     sac.generator.set_state(state)
