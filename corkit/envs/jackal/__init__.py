@@ -25,41 +25,50 @@ reference's CV adds it. ``info["crash"]`` is True on the contact step.
 Where corkit knowingly differs from the MuJoCo original
 -------------------------------------------------------
 1. **Engine.** Bullet (pybullet 3.2) instead of MuJoCo 2.0 through mujoco-py. Bullet's contact
-   model is a velocity-level sequential-impulse solver with hard contacts (error reduction
-   and split impulses), MuJoCo's a soft convex one; trajectories under the same actions are
+   model is a velocity-level sequential-impulse solver with rigid contacts, MuJoCo's a soft
+   convex optimisation; trajectories under the same actions are
    not the same, only the settings are. Physics step 2 ms, 16 steps per action, gravity 9.8.
-2. **Friction.** Wheels slide with μ = 1 and a torsional coefficient 0.005 (MuJoCo's defaults;
-   the MJCF's wheels have condim 4) and no rolling friction. pybullet multiplies the two
-   bodies' coefficients (the floor has 1), where MuJoCo takes the larger. The casters are
-   frictionless spheres fixed to the chassis instead of spheres on ball joints with MuJoCo's
-   condim-6 friction: either way they roll or slide freely.
-3. **Masses.** The real Jackal's ≈ 17 kg (chassis 16 kg, wheels 0.5 kg each). The MJCF gives
+2. **Friction.** Tyres slide with μ = 1 (MuJoCo's default) and have neither torsional nor
+   rolling friction: MuJoCo's default torsional coefficient (0.005 m, the MJCF's wheels have
+   condim 4) is nothing on the reference's light robot but would stall the turn loop on a
+   17 kg one (:mod:`.robot`). pybullet multiplies the two bodies' coefficients (the floor has
+   1), where MuJoCo takes the larger. The casters are frictionless spheres fixed to the
+   chassis instead of spheres on ball joints with MuJoCo's condim-6 friction: either way they
+   roll or slide freely.
+3. **Wheels and casters.** Bullet's cylinder touches a plane at one rim edge, which made the
+   robot yaw by itself, so each wheel rolls on a *sphere* of the wheel's radius (one contact
+   point under the axle, floor only) while a cylinder fixed to the chassis stands for its
+   volume against walls and boxes. The casters hang 2 mm above the floor when the chassis is
+   level, so that the driven wheels carry the weight (Bullet had put 99 % of it on rigid
+   casters and the wheels slipped; MuJoCo's soft contacts share it by penetration).
+4. **Masses.** The real Jackal's ≈ 17 kg (chassis 16 kg, wheels 0.5 kg each). The MJCF gives
    no masses, so MuJoCo computes them from its default density of 5 kg/m³ — a robot of a few
    hundred grams whose wheels are traction-limited. With the same gains (kp 10, gear 0.3, no
-   torque limit) the heavier robot still follows the velocity targets within a few hundred
-   milliseconds; the targets, not the masses, set how it drives.
-4. **Static boxes.** The reference's boxes are free 0.1 kg bodies that a robot could push;
+   torque limit) the heavier robot follows its velocity targets with a time constant of
+   ≈ 0.3 s (forward) and ≈ 0.15 s (turn), where the light one keeps up with the target ramps
+   almost at once: the same actions give smoother, slower speed changes here.
+5. **Static boxes.** The reference's boxes are free 0.1 kg bodies that a robot could push;
    here they are static. Touching one ends the episode in both, so this only matters within
    the contact step. The goal marker (a visual, non-colliding cylinder) is not modelled.
-5. **Contact test.** Any part of the robot (chassis, wheels, casters) touching a wall or a box
+6. **Contact test.** Any part of the robot (chassis, wheels, casters) touching a wall or a box
    ends the episode (penetration or a gap under 1 mm, after the action's last physics step);
    the reference tests the chassis box only, so its wheels — 5 cm wider than the chassis —
    may scrape a box without ending the episode.
-6. **Lidar.** Rays are cast from the chassis centre in the floor plane (only the heading is
+7. **Lidar.** Rays are cast from the chassis centre in the floor plane (only the heading is
    used; the reference also tilts them with the body, which a robot on flat ground does not
    do measurably), in a mirror world of the walls and boxes (:mod:`.scene` says why). Ray
    length 12 m crosses the whole arena, like the reference's unbounded rays; walls and boxes
    are triangle meshes (exact ray hits, ≈ 1e-6 m).
-7. **Sensors.** v and ω are the body-frame forward velocity and yaw rate of the chassis from
+8. **Sensors.** v and ω are the body-frame forward velocity and yaw rate of the chassis from
    pybullet's base velocity (the MJCF's velocimeter x and gyro z, same vertical axis); the
    observation's acceleration is their finite difference, exactly as the reference computes.
-8. **Goal observation after a goal.** When a goal is reached, the returned observation
+9. **Goal observation after a goal.** When a goal is reached, the returned observation
    already points at the next goal; the reference returns the state computed before it
    switched goals (one stale observation per goal reached).
-9. **Seeding.** Layouts come from gymnasium's seeded ``np_random`` (the reference's rejection
-   rule and grid, not its random numbers). The robot starts at the origin facing +x, as in the
-   reference.
-10. **Actions** are clipped to [−1, 1]; a non-finite action or one of the wrong shape raises
+10. **Seeding.** Layouts come from gymnasium's seeded ``np_random`` (the reference's rejection
+    rule and grid, not its random numbers). The robot starts at the origin facing +x, as in
+    the reference.
+11. **Actions** are clipped to [−1, 1]; a non-finite action or one of the wrong shape raises
     :class:`corkit.errors.CorkitError`.
 """
 
