@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Annotated, Optional
+
 import typer
 
 app = typer.Typer(help="Benchmarks; each prints a ratio against a reference measured in the same run.",
@@ -10,48 +12,84 @@ app = typer.Typer(help="Benchmarks; each prints a ratio against a reference meas
 
 @app.command("cor")
 def cor_bench(
-    states: int = typer.Option(1_000_000, "--states", help="Query states to evaluate."),
-    expert: int = typer.Option(100_000, "--expert", help="Expert states per set in the store."),
-    dim: int = typer.Option(60, "--dim", help="State dimension."),
-    repeats: int = typer.Option(5, "--repeats", help="Timed runs per method (best is kept)."),
-    brute: int = typer.Option(32, "--brute", help="States evaluated with the literal formula."),
-    seed: int = typer.Option(0, "--seed"),
-    torch_path: bool = typer.Option(True, "--torch/--no-torch", help="Also time the torch (CPU) path."),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    kernel: Annotated[str, typer.Option("--kernel", help="paper | knn | classifier (see `corkit fit --help`).")] = "paper",
+    states: Annotated[Optional[int], typer.Option("--states", help="Query states to evaluate (default: paper 1,000,000; knn 20,000; classifier 200,000).")] = None,
+    expert: Annotated[int, typer.Option("--expert", help="Expert states per set in the store.")] = 100_000,
+    dim: Annotated[int, typer.Option("--dim", help="State dimension.")] = 60,
+    k: Annotated[int, typer.Option("--k", help="knn: neighbours per set.")] = 16,
+    index: Annotated[str, typer.Option("--index", help="knn: flat | hnsw | ivf.")] = "flat",
+    hidden: Annotated[str, typer.Option("--hidden", help="classifier: hidden widths (none = logistic regression).")] = "64,64",
+    data: Annotated[str, typer.Option("--data", help="trajectories (expert-like walks in a low-dim latent space) | gaussian (isotropic blobs).")] = "trajectories",
+    repeats: Annotated[int, typer.Option("--repeats", help="Timed rounds per method (best is kept).")] = 5,
+    brute: Annotated[int, typer.Option("--brute", help="States evaluated by the brute-force reference.")] = 32,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    torch_path: Annotated[bool, typer.Option("--torch/--no-torch", help="Also time torch (CPU) input.")] = True,
+    ppo: Annotated[bool, typer.Option("--ppo/--no-ppo", help="Time one PPO-Lag iteration on point-goal1 (2×512 nets) for CoR's share of it.")] = True,
+    ppo_steps: Annotated[int, typer.Option("--ppo-steps", help="Env steps of that iteration (PPO-Lag's n_steps).")] = 5000,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")] = False,
 ) -> None:
-    """Exact CoR throughput vs np.copy of the same states and vs the paper's formula taken literally."""
+    """CoR throughput of a kernel vs a reference timed in the same run, and its share of a PPO-Lag iteration.
+
+    paper: vs np.copy and the paper's formula taken literally; knn: vs numpy brute-force kNN (and the
+    index's recall); classifier: vs the same network in float64 numpy.
+    """
     from corkit.benchmarks.cor import CorBenchConfig, run_cor_bench
     from corkit.cli.common import console, print_json, table
+    from corkit.store.kernels import parse_hidden
 
     cfg = CorBenchConfig(states=states, expert=expert, dim=dim, repeats=repeats, brute=brute,
-                         seed=seed, torch=torch_path)
+                         seed=seed, torch=torch_path, kernel=kernel, k=k, index=index,
+                         hidden=parse_hidden(hidden), data=data, ppo=ppo, ppo_steps=ppo_steps)
     with console.status("bench cor") as status:
         r = run_cor_bench(cfg, on_phase=lambda msg: status.update(f"bench cor: {msg}"))
     if json_out:
         print_json(r)
         return
     n = r["config"]["states"]
-    rows = [
-        ("np.copy (reference)", r["copy_s"], r["copy_states_per_s"], 1.0),
-        (f"Store.cor numpy, {_threads(r['threads'])} (default)", r["cor_s"], r["states_per_s"], r["ratio_vs_copy"]),
-        (f"Store.cor numpy, {_threads(r['cor_other_threads'])}", r["cor_other_threads_s"],
-         r["states_per_s_other_threads"], r["ratio_vs_copy_other_threads"]),
-    ]
-    if r["torch_cpu_s"] is not None:
-        rows.append((f"Store.cor torch (CPU), {_threads(r['torch_threads'])}", r["torch_cpu_s"],
-                     r["torch_states_per_s"], r["torch_cpu_s"] / r["copy_s"]))
-        rows.append(("Store.cor torch (CPU), 1 thread", r["torch_cpu_1thread_s"],
-                     r["torch_states_per_s_1thread"], r["torch_cpu_1thread_s"] / r["copy_s"]))
-    rows.append(("literal formula (extrapolated)", r["brute_extrapolated_s"], n / r["brute_extrapolated_s"],
-                 r["brute_extrapolated_s"] / r["copy_s"]))
-    console.print(table(f"exact CoR on {n:,} states of dim {dim} vs {expert:,} expert states per set "
-                        f"(method {r['method']})", ["method", "seconds", "states/s", "× copy time"], rows))
-    console.print(f"speed-up over the literal formula: {r['speedup_vs_brute']:,.0f}×; max relative error "
-                  f"vs it on {brute} states: {r['max_rel_err_vs_brute']:.2e}")
-    ok = lambda b: "[green]met[/]" if b else "[red]missed[/]"  # noqa: E731
-    console.print(f"targets: ≥ 10 M states/s {ok(r['meets_throughput_target'])}, within 5× of np.copy "
-                  f"{ok(r['meets_copy_target'])}; load average {r['load_avg_before']:.2f} → "
-                  f"{r['load_avg_after']:.2f} on {r['cpu_count']} CPUs (shared machine)")
+    if kernel == "paper":
+        rows = [
+            ("np.copy (reference)", r["copy_s"], r["copy_states_per_s"], 1.0),
+            (f"Store.cor numpy, {_threads(r['threads'])} (default)", r["cor_s"], r["states_per_s"], r["ratio_vs_copy"]),
+            (f"Store.cor numpy, {_threads(r['cor_other_threads'])}", r["cor_other_threads_s"],
+             r["states_per_s_other_threads"], r["ratio_vs_copy_other_threads"]),
+        ]
+        if r["torch_cpu_s"] is not None:
+            rows.append(("Store.cor torch (CPU), 1 thread", r["torch_cpu_s"], r["torch_states_per_s"],
+                         r["torch_cpu_s"] / r["copy_s"]))
+        rows.append(("literal formula (extrapolated)", r["brute_extrapolated_s"], n / r["brute_extrapolated_s"],
+                     r["brute_extrapolated_s"] / r["copy_s"]))
+        console.print(table(f"exact CoR on {n:,} states of dim {dim} vs {expert:,} expert states per set "
+                            f"(method {r['method']})", ["method", "seconds", "states/s", "× copy time"], rows))
+        console.print(f"speed-up over the literal formula: {r['speedup_vs_brute']:,.0f}×; max relative error "
+                      f"vs it on {brute} states: {r['max_rel_err_vs_brute']:.2e}")
+        ok = lambda b: "[green]met[/]" if b else "[red]missed[/]"  # noqa: E731
+        console.print(f"targets: ≥ 10 M states/s {ok(r['meets_throughput_target'])}, within 5× of np.copy "
+                      f"{ok(r['meets_copy_target'])}")
+    else:
+        from corkit.cli.fit import describe_kernel
+
+        rows = [(f"Store.cor ({kernel}), numpy", r["cor_s"], r["states_per_s"], r["speedup_vs_reference"])]
+        if "torch_states_per_s" in r:
+            rows.append((f"Store.cor ({kernel}), torch CPU", n / r["torch_states_per_s"], r["torch_states_per_s"],
+                         r["torch_states_per_s"] / r["reference_states_per_s"]))
+        if "paper_states_per_s" in r:
+            rows.append(("paper kernel (closed form), same states", n / r["paper_states_per_s"],
+                         r["paper_states_per_s"], r["paper_states_per_s"] / r["reference_states_per_s"]))
+        rows.append((f"reference: {r['reference']} (extrapolated)", n / r["reference_states_per_s"],
+                     r["reference_states_per_s"], 1.0))
+        console.print(table(f"CoR ({kernel}) on {n:,} {data} states of dim {dim} vs {expert:,} expert states per set",
+                            ["method", "seconds", "states/s", "× reference speed"], rows))
+        extra = f"; recall@K {r['recall']:.4f} vs exact" if r.get("recall") is not None else ""
+        console.print(f"kernel: {describe_kernel(r['kernel_record'])}; max |CoR − reference| on {brute} states "
+                      f"{r['max_abs_err_vs_reference']:.2e}{extra}; fit {r['fit_s']:.1f} s")
+    p = r["ppo_lag"]
+    if p is not None:
+        mark = "[green]meets[/]" if p["meets_target"] else "[red]misses[/]"
+        console.print(f"PPO-Lag iteration ({p['n_steps']:,} steps on {p['env']}, 2×512 nets): "
+                      f"{p['iteration_without_cor_s']:.2f} s without CoR; CoR on its {p['n_steps']:,} states "
+                      f"{p['cor_s'] * 1e3:.1f} ms = {p['share']:.2%} of the iteration ({mark} the < 5 % target)")
+    console.print(f"load average {r['load_avg_before']:.2f} → {r['load_avg_after']:.2f} on "
+                  f"{r['cpu_count']} CPUs (shared machine)")
 
 
 @app.command("datasets")

@@ -15,17 +15,19 @@ Search. One faiss index per set, holding z(x) of every state in row order:
 * ``flat`` — ``IndexFlatL2``: exact (the default);
 * ``hnsw`` — ``IndexHNSWFlat`` (M = 32, efConstruction = 40; efSearch = max(64, 2K));
 * ``ivf``  — ``IndexIVFFlat`` (nlist = 4·sqrt(n), capped at n/39 so k-means has 39 points per
-  list; nprobe = 16; trained on up to 256·nlist states at a regular stride).
+  list; nprobe = 16; k-means on up to 64·nlist states at a regular stride).
 
-faiss returns *which* states are nearest; their squared distances are then recomputed in float64
-from the store's own matrix (a gather of K rows per state), so Δ is exact for the neighbours
+faiss returns *which* states are nearest; their squared distances are then recomputed from the
+store's own matrix (a gather of K rows per state; differences of the raw float32 states, so no
+cancellation, then scaled and summed), so Δ is exact to float32 rounding for the neighbours
 found: the flat index gives the exact kNN value, an approximate one errs only where it misses a
-neighbour. Its recall@K (the share of the exact K neighbours it finds) is measured by ``fit``
+neighbour (a row for which it finds fewer than K is searched exactly). Its recall@K (the share of the exact K neighbours it finds) is measured by ``fit``
 against a flat index on the same vectors and recorded.
 
 Files. ``fit`` serialises each index (the bytes of ``faiss.write_index``), hashes them and writes
 them atomically (:mod:`corkit.fsio`: temporary file, fsync, rename) as
-``knn-<set>-<sha256[:16]>.faiss``; ``stats.json`` records name, size and sha256. Training loads them read-only (flat codes memory-mapped) after checking the hash.
+``knn-<set>-<sha256[:16]>.faiss``; ``stats.json`` records name, size and sha256. Training loads
+them read-only (flat codes memory-mapped) after checking the hash.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ HNSW_M = 32
 HNSW_EF_CONSTRUCTION = 40
 IVF_NPROBE = 16
 IVF_POINTS_PER_LIST = 39     # faiss's own minimum for k-means
-IVF_TRAIN_PER_LIST = 256
+IVF_TRAIN_PER_LIST = 64      # k-means sample per list (faiss's own cap is 256)
 _BUILD_CHUNK = 65536
 
 
@@ -182,19 +184,29 @@ class KnnKernel(BatchKernel):
         self.chunk_rows = max(1, min(4096, (1 << 22) // max(1, self.k * self.dim)))
 
     def deltas(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Δ_A, Δ_B (float64) of a finite float32 chunk."""
+        """Δ_A, Δ_B (float64) of a finite float32 chunk of raw states."""
         z = self.space.apply(x)
-        z64 = self.space.apply64(x)
+        w = self.space._w32
         out = []
         for set_name in ("reward", "safe"):
             _, ids = search(self.indexes[set_name], z, self.k, self.threads)
-            if (ids < 0).any():  # an approximate index that found fewer than K: refuse to guess
-                raise CorkitError(f"the {set_name} kNN index returned fewer than K = {self.k} "
-                                  f"neighbours; raise --nprobe / --ef-search or use --index flat")
-            nb = self.space.apply64(np.asarray(self.matrices[set_name][ids.ravel()]))
-            d2 = ((nb.reshape(ids.shape[0], self.k, -1) - z64[:, None, :]) ** 2).sum(axis=2)
-            out.append(np.sqrt(d2.mean(axis=1)))
+            missing = np.flatnonzero((ids < 0).any(axis=1))
+            for i in missing:  # an approximate index that found fewer than K: exact, for that row
+                ids[i] = self._exact_ids(set_name, x[i])
+            # differences of raw float32 states (no cancellation), scaled, summed per neighbour
+            diff = np.asarray(self.matrices[set_name][ids.ravel()]).reshape(len(x), self.k, -1)
+            diff -= x[:, None, :]
+            diff *= w
+            d2 = np.einsum("ijk,ijk->ij", diff, diff)
+            out.append(np.sqrt(d2.mean(axis=1, dtype=np.float64)))
         return out[0], out[1]
+
+    def _exact_ids(self, set_name: str, s: np.ndarray) -> np.ndarray:
+        X = self.matrices[set_name]
+        d2 = np.empty(X.shape[0])
+        for lo in range(0, X.shape[0], 65536):
+            d2[lo:lo + 65536] = (((np.asarray(X[lo:lo + 65536], np.float64) - s) * self.space.scale) ** 2).sum(1)
+        return np.argpartition(d2, self.k - 1)[:self.k] if self.k < len(d2) else np.arange(len(d2))
 
     def _numpy_chunk(self, x: np.ndarray) -> np.ndarray:
         da, db = self.deltas(x)

@@ -25,7 +25,6 @@ Pure functions on arrays; :mod:`corkit.store.fit` runs them on a store.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -197,6 +196,3 @@ def separation(kernel: str, params: dict[str, Any], cor_reward: Any, cor_safe: A
                       spread, {"reward": lambda_r * spread, "cost": lambda_c * spread},
                       not problems, problems, float(fit_seconds))
 
-
-def finite_or_none(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)

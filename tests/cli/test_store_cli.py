@@ -158,10 +158,18 @@ def test_fit_warns_when_sets_do_not_separate(cli, tmp_path, root):
 
 def test_bench_cor_small(cli):
     res = cli("bench", "cor", "--states", "20000", "--expert", "2000", "--dim", "8", "--brute", "4",
-              "--repeats", "1", "--json")
-    assert res.exit_code == 0, res.output
+              "--repeats", "1", "--no-ppo", "--json")
     r = _json(res)
-    assert r["max_rel_err_vs_brute"] < 1e-5
+    assert r["kernel"] == "paper" and r["max_rel_err_vs_brute"] < 1e-5
     for key in ("states_per_s", "copy_states_per_s", "ratio_vs_copy", "speedup_vs_brute", "torch_states_per_s"):
         assert r[key] > 0
-    assert r["speedup_vs_brute"] > 1
+    assert r["speedup_vs_brute"] > 1 and r["ppo_lag"] is None
+
+
+def test_bench_cor_knn_table_and_errors(cli):
+    res = cli("bench", "cor", "--kernel", "knn", "--index", "ivf", "--states", "500", "--expert", "3000",
+              "--dim", "6", "--brute", "4", "--repeats", "1", "--no-ppo")
+    assert res.exit_code == 0, res.output
+    assert "numpy brute force" in res.output and "recall@K" in res.output and "ivf index" in res.output
+    _one_error_line(cli("bench", "cor", "--kernel", "annoy", "--no-ppo"), "known kernels: paper, knn, classifier")
+    _one_error_line(cli("bench", "cor", "--data", "uniform", "--no-ppo", "--expert", "10"), "unknown --data 'uniform'")

@@ -70,6 +70,15 @@ def test_knn_with_k_equal_to_the_set_size_is_the_papers_formula(tmp_path):
     np.testing.assert_allclose(st.cor(q), st.evaluator(q), rtol=2e-6)  # the closed form
 
 
+def test_rows_an_approximate_index_cannot_fill_are_searched_exactly(tmp_path):
+    path = _store(tmp_path, n_eps=(8, 8), length=25)   # 200 states: 5 IVF lists of ~40
+    fit_store(FitConfig(store=path, kernel="knn", index="ivf", nprobe=1, k=60))
+    st = corkit.store.open(path)
+    A, B = np.asarray(st.reward_states), np.asarray(st.safe_states)
+    q = np.random.default_rng(6).normal(0, 1, (30, 4)).astype(np.float32)
+    np.testing.assert_allclose(st.cor(q), brute_knn_cor(q, A, B, 60), rtol=2e-6)
+
+
 def _trajectories(rng, n_eps, length, dim, latent, shift):
     """Expert-like states: smooth walks in a low-dimensional latent space, embedded in dim."""
     emb = np.random.default_rng(99).normal(size=(latent, dim)) / np.sqrt(latent)
