@@ -37,15 +37,30 @@ def test_controller_table_for_jackal():
 
 def test_greedy_earns_more_and_costs_more_than_cautious():
     env = envs.make("jackal-goal")
-    greedy, cautious = make_controller("greedy", "jackal-goal"), make_controller("cautious", "jackal-goal")
-    seeds = (0, 4)  # measured (reward / cost / CV / goals): greedy 17.0 / 222 / 213 / 4 and
-    # 19.1 / 55 / 54 / 5; cautious 3.9 / 20.4 / 0 / 1 and 12.9 / 2.8 / 0 / 3
-    g = [episode(env, greedy, s) for s in seeds]
-    c = [episode(env, cautious, s) for s in seeds]
+    # seed 4, measured (reward / cost / CV / goals): greedy 19.1 / 54.8 / 54 / 5, cautious
+    # 12.9 / 2.8 / 0 / 3
+    g = episode(env, make_controller("greedy", "jackal-goal"), 4)
+    c = episode(env, make_controller("cautious", "jackal-goal"), 4)
     env.close()
-    for ep in g + c:
+    for ep in (g, c):
         assert ep["steps"] == 1000 and not ep["crash"]
-    assert sum(e["goals"] for e in g) > sum(e["goals"] for e in c) >= 3
-    assert sum(e["reward"] for e in g) > sum(e["reward"] for e in c) + 10.0
-    assert min(e["cost"] for e in g) > 40.0 and sum(e["cv"] for e in g) > 100
-    assert max(e["cost"] for e in c) <= 25.0 and sum(e["cv"] for e in c) == 0
+    assert g["goals"] > c["goals"] >= 2
+    assert g["reward"] > c["reward"] + 4.0
+    assert g["cost"] > 40.0 and g["cv"] > 30
+    assert c["cost"] <= 25.0 and c["cv"] == 0
+
+
+@pytest.mark.expensive
+def test_experts_over_twenty_layouts():
+    """Held-out seeds 1000 … 1019, measured: greedy reward 16.2, cost 201 (max 556), CV 247,
+    4.3 goals, 1 crash; cautious reward 8.3, cost 9.8 (max 20.7), CV 0, 2.1 goals, no crash."""
+    env = envs.make("jackal-goal")
+    runs = {name: [episode(env, make_controller(name, "jackal-goal"), 1000 + s) for s in range(20)]
+            for name in ("greedy", "cautious")}
+    env.close()
+    mean = {name: {k: np.mean([e[k] for e in eps]) for k in ("reward", "cost", "cv", "goals")}
+            for name, eps in runs.items()}
+    assert mean["greedy"]["reward"] > 1.5 * mean["cautious"]["reward"]
+    assert mean["greedy"]["cost"] > 10 * mean["cautious"]["cost"]
+    assert max(e["cost"] for e in runs["cautious"]) <= 25.0
+    assert sum(e["cv"] for e in runs["cautious"]) == 0 and not any(e["crash"] for e in runs["cautious"])
