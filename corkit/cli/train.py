@@ -28,13 +28,16 @@ def train_command(
     seed: Annotated[int, typer.Option("--seed", help="Seed of networks, action noise and episodes.")] = 0,
     out: Annotated[Optional[str], typer.Option("--out", help="Run directory (default runs/ALGO-ENV-sSEED).")] = None,
     cost_limit: Annotated[Optional[float], typer.Option("--cost-limit", help="Per-step cost threshold d (limit d/(1−γ)); default: the task's.")] = None,
-    risk: Annotated[Optional[float], typer.Option("--risk", help="TRC's CVaR level α in (0, 1] (default 0.125).")] = None,
+    risk: Annotated[Optional[float], typer.Option("--risk", help="CVaR level α in (0, 1] of trc, sdac, offtrc, wcsac (defaults 0.125, 1.0, 0.25, 1.0).")] = None,
     num_envs: Annotated[int, typer.Option("--num-envs", help="Envs stepped together.")] = 1,
     cor: Annotated[bool, typer.Option("--cor", help="Shape reward and cost with the constraint reward CoR.")] = False,
     store: Annotated[Optional[str], typer.Option("--store", help="Expert state store for --cor (stores/NAME).")] = None,
     cor_mode: Annotated[str, typer.Option("--cor-mode", help="both (RewCostCoR), reward (RewCoR) or cost (CostCoR).")] = "both",
     lambda_r: Annotated[float, typer.Option("--lambda-r", help="r' = r + λr·CoR.")] = 0.1,
     lambda_c: Annotated[float, typer.Option("--lambda-c", help="c' = c + λc·CoR.")] = 0.01,
+    bc_dataset: Annotated[Optional[str], typer.Option("--bc-dataset", help="Demonstrations NAME@V: add w·E_D[log π(a|s)] to the policy objective (sdac, offtrc, bc-sac).")] = None,
+    bc_weight: Annotated[float, typer.Option("--bc-weight", help="w of the log-likelihood term.")] = 0.1,
+    datasets_root: Annotated[Optional[str], typer.Option("--datasets-root", help="Where --bc-dataset is looked up (default $CORKIT_DATASETS or ./datasets).")] = None,
     resume: Annotated[Optional[str], typer.Option("--resume", help="Continue run directory RUN from its newest checkpoint.")] = None,
     checkpoint_every: Annotated[int, typer.Option("--checkpoint-every", help="Iterations between checkpoints.")] = 10,
     overrides: Annotated[Optional[List[str]], typer.Option("--set", help="Algorithm hyperparameter KEY=VALUE (repeatable).")] = None,
@@ -44,6 +47,7 @@ def train_command(
 ) -> None:
     """Train a policy; writes config.toml, checkpoints/, metrics.csv and TensorBoard events."""
     from corkit.training import CorConfig, TrainConfig, resume as resume_run, train
+    from corkit.training.config import BCConfig
     from corkit.training.config import parse_overrides
 
     if resume is None:
@@ -58,8 +62,9 @@ def train_command(
             algo=algo, env_id=env, steps=steps, seed=seed, out=out or f"runs/{algo}-{env}-s{seed}",
             num_envs=num_envs, cost_limit=cost_limit, risk=risk, checkpoint_every=checkpoint_every,
             tensorboard=tensorboard, torch_threads=threads, algo_overrides=parse_overrides(overrides),
-            cor=CorConfig(enabled=cor, store=store, mode=cor_mode, lambda_r=lambda_r, lambda_c=lambda_c))
-    elif algo or env or cor or overrides:
+            cor=CorConfig(enabled=cor, store=store, mode=cor_mode, lambda_r=lambda_r, lambda_c=lambda_c),
+            bc=BCConfig(dataset=bc_dataset, weight=bc_weight, root=datasets_root))
+    elif algo or env or cor or overrides or bc_dataset:
         raise CorkitError("--resume continues a run with its recorded config.toml; drop --algo/--env/--cor/--set "
                           "(only --steps may change)")
 

@@ -38,6 +38,16 @@ class CorConfig:
 
 
 @dataclass
+class BCConfig:
+    """The log-likelihood baseline: ``weight · E_D[log π(a|s)]`` over a dataset's pairs."""
+
+    dataset: str | None = None  # NAME@vK of demonstrations of the same task
+    weight: float = 0.1
+    root: str | None = None     # datasets root (default $CORKIT_DATASETS or ./datasets)
+    content_hash: str | None = None  # filled in when the run starts
+
+
+@dataclass
 class TrainConfig:
     algo: str
     env_id: str
@@ -46,7 +56,7 @@ class TrainConfig:
     seed: int = 0
     num_envs: int = 1
     cost_limit: float | None = None   # per-step d; None → the task's registered threshold
-    risk: float | None = None         # TRC's CVaR level α; None → the algorithm default
+    risk: float | None = None         # CVaR level α (TRC, SDAC, OffTRC, WCSAC); None → the algorithm default
     checkpoint_every: int = 10        # iterations between checkpoints (and one at the end)
     keep_checkpoints: int = 3
     tensorboard: bool = True
@@ -54,6 +64,7 @@ class TrainConfig:
     algo_overrides: dict[str, Any] = field(default_factory=dict)
     env_overrides: dict[str, Any] = field(default_factory=dict)
     cor: CorConfig = field(default_factory=CorConfig)
+    bc: BCConfig = field(default_factory=BCConfig)
 
     def validate(self) -> None:
         algos.get(self.algo)  # unknown algorithm → one line listing the known ones
@@ -65,12 +76,22 @@ class TrainConfig:
             raise CorkitError(f"--cost-limit must be a finite number ≥ 0 (got {self.cost_limit})")
         if self.risk is not None and not 0.0 < self.risk <= 1.0:
             raise CorkitError(f"--risk (CVaR level α) must lie in (0, 1] (got {self.risk})")
-        if self.risk is not None and self.algo != "trc":
-            raise CorkitError(f"--risk is TRC's CVaR level; algorithm '{self.algo}' has none")
+        if self.risk is not None and "risk" not in {f.name for f in dataclasses.fields(algos.get(self.algo).Config)}:
+            with_risk = [n for n in algos.names()
+                         if "risk" in {f.name for f in dataclasses.fields(algos.get(n).Config)}]
+            raise CorkitError(f"--risk (a CVaR level) applies to {', '.join(with_risk)}; "
+                              f"algorithm '{self.algo}' has none")
         if int(self.checkpoint_every) < 1:
             raise CorkitError(f"checkpoint_every must be at least 1 (got {self.checkpoint_every})")
         if self.cor.mode not in MODES:
             raise CorkitError(f"unknown --cor-mode '{self.cor.mode}'; known modes: {', '.join(MODES)}")
+        if self.bc.dataset is not None:
+            if not (math.isfinite(self.bc.weight) and self.bc.weight > 0):
+                raise CorkitError(f"--bc-weight must be a finite number > 0 (got {self.bc.weight})")
+            if not hasattr(algos.get(self.algo), "set_demonstrations"):
+                with_bc = [n for n in algos.names() if hasattr(algos.get(n), "set_demonstrations")]
+                raise CorkitError(f"--bc-dataset applies to {', '.join(with_bc)}; algorithm '{self.algo}' "
+                                  f"has no log-likelihood term")
         if self.cor.enabled and not self.cor.store:
             raise CorkitError("--cor needs a store: pass --store stores/NAME (build one with `corkit store build`)")
 
@@ -80,6 +101,7 @@ class TrainConfig:
             data = tomllib.loads(Path(path).read_text())
             run = data["run"]
             cor = data.get("cor", {})
+            bc = data.get("bc", {})
             return cls(algo=run["algo"], env_id=run["env"], steps=int(run["steps"]),
                        out=out or str(Path(path).parent), seed=int(run["seed"]),
                        num_envs=int(run["num_envs"]), cost_limit=run.get("cost_limit"),
@@ -95,7 +117,9 @@ class TrainConfig:
                        cor=CorConfig(enabled=bool(cor.get("enabled", False)), store=cor.get("store"),
                                      mode=cor.get("mode", "both"), lambda_r=float(cor.get("lambda_r", 0.1)),
                                      lambda_c=float(cor.get("lambda_c", 0.01)),
-                                     content_hash=cor.get("content_hash")))
+                                     content_hash=cor.get("content_hash")),
+                       bc=BCConfig(dataset=bc.get("dataset"), weight=float(bc.get("weight", 0.1)),
+                                   root=bc.get("root"), content_hash=bc.get("content_hash")))
         except FileNotFoundError:
             raise CorkitError(f"no config.toml at '{path}'; is this a corkit run directory?") from None
         except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
@@ -138,6 +162,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "gamma": (0.0, 1.0, False, False),
     "gae_lambda": (0.0, 1.0, True, True),
     "trace_lambda": (0.0, 1.0, True, True),
+    "td_lambda": (0.0, 1.0, True, True),
     "risk": (0.0, 1.0, False, True),
     "max_kl": (0.0, math.inf, False, False),
     "critic_lr": (0.0, math.inf, False, False),
@@ -245,6 +270,8 @@ def run_toml(config: TrainConfig, resolved_algo: Any, version: str) -> str:
         "cor": {"enabled": config.cor.enabled, "store": config.cor.store, "content_hash": config.cor.content_hash,
                 "mode": config.cor.mode, "lambda_r": float(config.cor.lambda_r),
                 "lambda_c": float(config.cor.lambda_c)},
+        "bc": {"dataset": config.bc.dataset, "weight": float(config.bc.weight), "root": config.bc.root,
+               "content_hash": config.bc.content_hash},
         "env": dict(config.env_overrides),
     })
 

@@ -24,6 +24,7 @@ import torch
 
 from corkit import __version__, algos, envs, fsio
 from corkit.algos.buffers import Rollout, RolloutBuffer
+from corkit.algos.nets import GaussianPolicy
 from corkit.errors import CorkitError
 from corkit.training import checkpoint as ckpt
 from corkit.training.collector import Collector, CollectStats
@@ -78,7 +79,8 @@ def _check_rollout(batch: Rollout, iteration: int) -> None:
 
 
 def _check_update(algo, stats: dict, iteration: int, last_ckpt: Path | None) -> None:
-    bad = [k for k in _MUST_BE_FINITE if k in stats and not math.isfinite(stats[k])]
+    trained = stats.get("warmup", 0.0) != 1.0  # an off-policy warm-up update only stores the rollout
+    bad = [k for k in _MUST_BE_FINITE if trained and k in stats and not math.isfinite(stats[k])]
     bad += [f"{name} parameters" for name, net in algo.nets.items()
             if not all(torch.isfinite(p).all() for p in net.parameters())]
     if bad:
@@ -143,6 +145,8 @@ def _start(config: TrainConfig, acfg, collector: Collector, state: dict | None) 
             config.cor.lambda_c, expected_hash=config.cor.content_hash if state else None)
         config.cor.content_hash = store.content_hash
     algo = algos.get(config.algo)(collector.obs_dim, collector.act_dim, acfg)
+    if config.bc.dataset is not None:
+        _attach_demonstrations(config, algo, collector, resuming=state is not None)
     n_per_env = max(1, math.ceil(acfg.n_steps / config.num_envs))
     steps_per_iter = n_per_env * config.num_envs
     run = _Run(config, acfg, Path(config.out), collector, algo,
@@ -154,6 +158,26 @@ def _start(config: TrainConfig, acfg, collector: Collector, state: dict | None) 
     if state:
         _restore(run, state)
     return run
+
+
+def _attach_demonstrations(config: TrainConfig, algo, collector: Collector, resuming: bool) -> None:
+    """Hand the ``--bc-dataset`` pairs to the algorithm (actions mapped back into [−1, 1])."""
+    from corkit.datasets import load as load_dataset  # pyarrow: only for runs that imitate
+
+    ds = load_dataset(config.bc.dataset, config.bc.root)
+    if ds.env_id != config.env_id:
+        raise CorkitError(f"--bc-dataset {ds.ref} was recorded on '{ds.env_id}', not '{config.env_id}'; "
+                          f"collect demonstrations of '{config.env_id}'")
+    if (int(ds.obs_dim), int(ds.act_dim)) != (collector.obs_dim, collector.act_dim):
+        raise CorkitError(f"--bc-dataset {ds.ref} holds {ds.obs_dim}-dim states and {ds.act_dim}-dim actions; "
+                          f"'{config.env_id}' has {collector.obs_dim} and {collector.act_dim}")
+    if resuming and config.bc.content_hash not in (None, ds.content_hash):
+        raise CorkitError(f"--bc-dataset {ds.ref} changed since the run started; resume with the original")
+    config.bc.content_hash = ds.content_hash
+    low, high = collector.action_low, collector.action_high
+    actions = 2.0 * (ds.actions() - low) / np.maximum(high - low, 1e-12) - 1.0
+    algo.set_demonstrations(np.array(ds.states()), np.clip(actions, -1.0, 1.0).astype(np.float32),
+                            float(config.bc.weight))
 
 
 def _restore(run: _Run, state: dict) -> None:
@@ -208,14 +232,19 @@ def _iterate(run: _Run, iteration: int) -> dict[str, Any]:
 
 def _save(run: _Run) -> Path:
     config, acfg, algo, collector, counters = run.config, run.acfg, run.algo, run.collector, run.counters
+    # "gaussian": the on-policy family's policy + normaliser, rebuilt alone by load_policy;
+    # "algorithm": any other policy (tanh-Gaussian, …), acted through the rebuilt algorithm.
+    gaussian = isinstance(getattr(algo, "policy", None), GaussianPolicy)
     policy_meta = {
+        "kind": "gaussian" if gaussian else "algorithm",
         "obs_dim": collector.obs_dim, "act_dim": collector.act_dim,
         "action_low": torch.from_numpy(collector.action_low.copy()),
         "action_high": torch.from_numpy(collector.action_high.copy()),
-        "hidden_sizes": list(acfg.hidden_sizes), "activation": acfg.activation,
-        "log_std_init": float(acfg.log_std_init), "mean_activation": acfg.mean_activation,
-        "normalize_obs": bool(acfg.normalize_obs),
     }
+    if gaussian:
+        policy_meta.update(hidden_sizes=list(acfg.hidden_sizes), activation=acfg.activation,
+                           log_std_init=float(acfg.log_std_init), mean_activation=acfg.mean_activation,
+                           normalize_obs=bool(acfg.normalize_obs))
     algo_table = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(acfg).items()}
     payload = {
         "algo": config.algo, "env_id": config.env_id, "policy": policy_meta, "algo_config": algo_table,

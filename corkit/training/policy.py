@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from corkit import algos
 from corkit.algos.nets import GaussianPolicy, ObsNormalizer
 from corkit.errors import CorkitError
 from corkit.hashing import sha256_file
@@ -28,6 +29,9 @@ def _display(path: Path) -> str:
 
 
 class LoadedPolicy:
+    """A trained policy for acting: the on-policy Gaussian rebuilt alone, any other policy
+    through its algorithm rebuilt from the checkpoint (``policy.kind`` says which)."""
+
     def __init__(self, data: dict, path: Path, run_dir: Path | None):
         meta = data["policy"]
         self.env_id: str = data["env_id"]
@@ -37,22 +41,39 @@ class LoadedPolicy:
         self.checkpoint = Path(path)
         self.policy_id = f"{_display(run_dir if run_dir is not None else path)}@step{self.env_steps}"
         self.content_hash = sha256_file(path)
-        self._net = GaussianPolicy(self.obs_dim, self.act_dim, tuple(meta["hidden_sizes"]), meta["activation"],
-                                   meta["log_std_init"], meta["mean_activation"])
-        self._norm = ObsNormalizer(self.obs_dim, enabled=bool(meta["normalize_obs"]))
+        self.kind = meta.get("kind", "gaussian")
         try:
-            self._net.load_state_dict(data["state"]["nets"]["policy"])
-            self._norm.load_state_dict(data["state"]["nets"]["normalizer"])
-        except (KeyError, RuntimeError) as exc:
+            if self.kind == "gaussian":
+                self._build_gaussian(meta, data["state"])
+            else:
+                self._build_algorithm(data)
+        except (KeyError, RuntimeError, TypeError, ValueError, CorkitError) as exc:
             raise CorkitError(f"checkpoint '{path}' holds no usable policy ({str(exc).splitlines()[0]})") from None
-        self._net.eval()
         self._low = meta["action_low"].numpy().astype(np.float32)
         self._high = meta["action_high"].numpy().astype(np.float32)
         self._gen = torch.Generator().manual_seed(0)
 
+    def _build_gaussian(self, meta: dict, state: dict) -> None:
+        self._net = GaussianPolicy(self.obs_dim, self.act_dim, tuple(meta["hidden_sizes"]), meta["activation"],
+                                   meta["log_std_init"], meta["mean_activation"])
+        self._norm = ObsNormalizer(self.obs_dim, enabled=bool(meta["normalize_obs"]))
+        self._net.load_state_dict(state["nets"]["policy"])
+        self._norm.load_state_dict(state["nets"]["normalizer"])
+        self._net.eval()
+
+    def _build_algorithm(self, data: dict) -> None:
+        cls = algos.get(self.algo)
+        defaults = cls.Config()
+        table = {k: tuple(v) if isinstance(getattr(defaults, k, None), tuple) else v
+                 for k, v in data["algo_config"].items()}
+        self._algo = cls(self.obs_dim, self.act_dim, cls.Config(**table))
+        self._algo.load_state_dict(data["state"])
+
     def seed(self, seed: int) -> None:
         """Seed the sampling noise of stochastic ``act`` calls."""
         self._gen.manual_seed(int(seed))
+        if self.kind != "gaussian":
+            torch.manual_seed(int(seed))  # the algorithm samples from torch's generator
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
@@ -61,9 +82,13 @@ class LoadedPolicy:
         if x.shape[-1] != self.obs_dim or x.ndim not in (1, 2):
             raise CorkitError(f"policy '{self.policy_id}' expects observations shaped ({self.obs_dim},) or "
                               f"(N, {self.obs_dim}), got {x.shape}")
-        mean, std = self._net(self._norm(torch.from_numpy(x.reshape(-1, self.obs_dim))))
-        a = mean if deterministic else mean + std * torch.randn(mean.shape, generator=self._gen)
-        a = to_env_action(a.numpy(), self._low, self._high)
+        x = x.reshape(-1, self.obs_dim)
+        if self.kind == "gaussian":
+            mean, std = self._net(self._norm(torch.from_numpy(x)))
+            a = (mean if deterministic else mean + std * torch.randn(mean.shape, generator=self._gen)).numpy()
+        else:
+            a = np.asarray(self._algo.act(x, deterministic=deterministic), np.float32).reshape(-1, self.act_dim)
+        a = to_env_action(a, self._low, self._high)
         return a[0] if single else a
 
     def set_weights(self, policy_state: dict) -> None:
