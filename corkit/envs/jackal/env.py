@@ -13,9 +13,10 @@ Per step: reward = previous − current goal distance, + 1 when the distance is 
 ``γ (1 − γⁿ) / (1 − γ)`` with n the steps left and γ = ``tail_gamma`` (0.99), as the reference
 adds it — see :mod:`corkit.envs.jackal` for the info keys that report it.
 
-Speed design: the world is built once (:class:`corkit.envs.jackal.scene.World`); the PD loop
-makes three pybullet calls per physics step and the lidar one ``rayTestBatch`` per action;
-everything else is float arithmetic. ``corkit.benchmarks.jackal`` measures the result against
+Speed design: the world is built once (:class:`corkit.envs.jackal.scene.World`); per physics
+step the PD loop reads the base velocity and pose and sets the two torques (three calls besides
+the step itself), per action the lidar makes one ``rayTestBatch``; everything else is float
+arithmetic and a few whole-array numpy operations. ``corkit.benchmarks.jackal`` measures the result against
 raw pybullet stepping.
 
 Test hooks (public, documented): ``reset(options={...})`` takes any of ``boxes`` ((8, 2)),

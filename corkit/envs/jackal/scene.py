@@ -182,6 +182,6 @@ class World:
             if cid >= 0:
                 try:
                     p.disconnect(physicsClientId=cid)
-                except p.error:  # already gone (interpreter shutdown)
+                except Exception:  # already gone (or pybullet torn down at interpreter exit)
                     pass
                 setattr(self, name, -1)
