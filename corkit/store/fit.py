@@ -129,9 +129,25 @@ def ranges_stats(matrix: Any, ranges: np.ndarray) -> SetStats:
     return merge_all([SetStats.from_array(matrix[a:b]) for a, b in ranges if b > a])
 
 
-def episode_ranges(st: Store, set_name: str) -> np.ndarray:
+def episode_ranges(st: Store, set_name: str) -> tuple[np.ndarray, bool]:
+    """Row ranges [start, stop) of the set's episodes, and whether they had to be rebuilt.
+
+    The ranges of a sound store partition the set's rows in order. An index whose offsets do not
+    (stores built from datasets before the ``store build`` offset fix give every episode of a
+    read batch the batch's first row) is rebuilt from the episode lengths, in index order — the
+    order the frames were written in."""
     eps = st.episodes[st.episodes["set"] == set_name]
-    return eps[["start", "stop"]].to_numpy(dtype=np.int64).reshape(-1, 2)
+    r = eps[["start", "stop"]].to_numpy(dtype=np.int64).reshape(-1, 2)
+    n = len(st.states(set_name))
+    if len(r) and r[0, 0] == 0 and r[-1, 1] == n and (r[1:, 0] == r[:-1, 1]).all() \
+            and (r[:, 1] > r[:, 0]).all():
+        return r, False
+    lengths = eps["length"].to_numpy(dtype=np.int64)
+    if int(lengths.sum()) != n or (lengths < 1).any():
+        raise CorkitError(f"store {st.path}: the {set_name} episode index does not cover the set's "
+                          f"{n} states; rebuild the store with `corkit store build`")
+    stops = np.cumsum(lengths)
+    return np.stack([stops - lengths, stops], axis=1), True
 
 
 def fit_kernel(spec: KernelSpec, stats: CorStats, data: dict[str, Any], ranges: dict[str, np.ndarray],
@@ -190,7 +206,8 @@ def held_out_separation(cfg: FitConfig, st: Store, alpha: float,
                         on_rows: OnRows | None = None) -> tuple[list[Separation], dict[str, Any]]:
     """Fit each diagnosed kernel on the fit episodes, evaluate it on held-out states."""
     rng = np.random.default_rng(cfg.seed)
-    splits = {s: split_ranges(episode_ranges(st, s), cfg.holdout, rng) for s in layout.SETS}
+    ranges = {s: episode_ranges(st, s) for s in layout.SETS}
+    splits = {s: split_ranges(ranges[s][0], cfg.holdout, rng) for s in layout.SETS}
     fit_data, fit_ranges, held = {}, {}, {}
     for s in layout.SETS:
         fit_data[s], fit_ranges[s] = _subset(st.states(s), splits[s].fit)
@@ -214,7 +231,8 @@ def held_out_separation(cfg: FitConfig, st: Store, alpha: float,
                               cfg.lambda_c, fitted.info.get("fit_seconds", 0.0)))
     info = {"fraction": cfg.holdout, "seed": cfg.seed, "sample": cfg.holdout_sample,
             "split": {s: {**splits[s].to_dict(), "evaluated_states": int(len(held[s]))}
-                      for s in layout.SETS}}
+                      for s in layout.SETS},
+            "episode_index_rebuilt": any(ranges[s][1] for s in layout.SETS)}
     return out, info
 
 
@@ -304,18 +322,24 @@ def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
     if on_rows is not None:
         on_rows(f"kernel {spec.name}", 0, 1)
     fitted = fit_kernel(spec, stats, {s: st.states(s) for s in layout.SETS},
-                        {s: episode_ranges(st, s) for s in layout.SETS}, cfg.recall_queries)
+                        {s: episode_ranges(st, s)[0] for s in layout.SETS}, cfg.recall_queries)
     if min(len(st.reward_states), len(st.safe_states)) >= 2:
         seps, holdout = held_out_separation(cfg, st, alpha, on_rows)
     else:
         seps, holdout = [], {"fraction": cfg.holdout, "seed": cfg.seed,
-                             "sample": cfg.holdout_sample, "split": None}
+                             "sample": cfg.holdout_sample, "split": None,
+                             "episode_index_rebuilt": False}
     files = _write_kernel(fitted, st.path)
     info = dict(fitted.info)
     if files:
         info["bytes"] = int(sum(f["bytes"] for f in files.values()))
     record = {"name": spec.name, "params": spec.params(), "files": files, "info": info}
     warning = _warning(cfg, seps, st)
+    if holdout["episode_index_rebuilt"]:
+        note = (f"store {st.path}: its episode index has inconsistent row offsets (a `store build` "
+                f"bug); the held-out split used offsets rebuilt from the episode lengths — rebuild "
+                f"the store once `store build` is fixed")
+        warning = note if warning is None else f"{warning}. Also: {note}"
     report = FitReport(str(st.path), st.content_hash, alpha, cfg.normalize, stats.msd_reward,
                        stats.msd_safe, float(np.linalg.norm(stats.mu_reward - stats.mu_safe)),
                        record, holdout, cfg.lambda_r, cfg.lambda_c, _per_step(st), seps,

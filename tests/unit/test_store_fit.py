@@ -60,8 +60,9 @@ def _held_out_reference(st, seed=0, fraction=0.2, kernel=brute_cor):
     rng = np.random.default_rng(seed)
     fit, held = {}, {}
     for s in ("reward", "safe"):
-        eps = st.episodes[st.episodes["set"] == s][["start", "stop"]].to_numpy()
-        sp = split_ranges(eps, fraction, rng)
+        lengths = st.episodes[st.episodes["set"] == s]["length"].to_numpy()
+        stops = np.cumsum(lengths)     # the rows of each episode, from the lengths alone
+        sp = split_ranges(np.stack([stops - lengths, stops], 1), fraction, rng)
         X = np.asarray(st.states(s))
         fit[s], held[s] = X[sp.fit_rows], X[sp.held_out_rows]
     return {s: kernel(held[s], fit["reward"], fit["safe"]) for s in ("reward", "safe")}
@@ -96,6 +97,27 @@ def test_held_out_diagnostics_match_an_independent_computation(tmp_path):
     saved = json.loads((path / "stats.json").read_text())
     assert saved["diagnostics"]["separation"][0]["auc"] == sep.auc
     assert st.stats.diagnostics["schema"] == "corkit-fit/2"
+
+
+def test_held_out_episodes_are_their_own_rows_when_batches_hold_several_episodes(tmp_path):
+    """A dataset source reads many episodes per batch; the split must still hold out whole,
+    distinct episodes (a store whose index offsets are wrong is repaired from the lengths)."""
+    from store_helpers import sources
+
+    r, s = sources(n_reward=10, n_safe=10)
+    for src in (r, s):
+        def one_batch(inner=src.batches):
+            yield tuple(np.concatenate(x) for x in zip(*inner()))
+        src.batches = one_batch
+    path = write_store(tmp_path / "mb", [r], [s])
+    rep = fit_store(FitConfig(store=path))
+    st = corkit.store.open(path)
+    ref = _held_out_reference(st)
+    for s_ in ("reward", "safe"):
+        assert rep.holdout["split"][s_]["evaluated_states"] == len(ref[s_])
+        np.testing.assert_allclose(rep.separation[0].quantiles[s_]["q50"], np.quantile(ref[s_], 0.5), rtol=1e-5)
+    if rep.holdout["episode_index_rebuilt"]:
+        assert "inconsistent row offsets" in rep.warning
 
 
 def test_a_different_seed_holds_out_different_episodes(tmp_path):
@@ -162,7 +184,7 @@ def test_fit_report_json_schema(tmp_path):
     assert d["schema"] == "corkit-fit/2" and d["thresholds"] == {"min_auc": 0.75, "min_spread": 0.25}
     assert set(d["kernel"]) == {"name", "params", "files", "info"}
     assert d["kernel"]["params"] == {"k": 2, "index": "flat", "nprobe": None, "ef_search": None}
-    assert set(d["holdout"]) == {"fraction", "seed", "sample", "split"}
+    assert set(d["holdout"]) == {"fraction", "seed", "sample", "split", "episode_index_rebuilt"}
     for s in ("reward", "safe"):
         assert set(d["holdout"]["split"][s]) == {"unit", "fit_episodes", "held_out_episodes", "fit_states",
                                                  "held_out_states", "evaluated_states"}
