@@ -116,9 +116,13 @@ class GreedyDriver:
                         self.target, side, best = ego.lane + s, s, f
         if side != 0:
             f, _, dvt = ego.gaps(side)
-            if f < front:
+            if f < self.min_front:  # the target lane closed (a car, the lane's end): back to this one
+                self.target, side = ego.lane, 0
+            elif f < front:
                 front, dv = f, dvt
         acc = _idm(ego.v, self.target_speed, front, dv, s0=3.0, headway=self.headway, a_max=5.0, b=5.0)
+        if ego.v < 1.0:  # stopped against something: creep out of it rather than stay stuck
+            acc = max(acc, 1.0)
         steer = _steer(ego, side * LANE_WIDTH, gain=1.5, tau=0.35, max_steer=0.25)
         return np.array([np.clip(acc / ACCEL, -1.0, 1.0), steer], dtype=np.float32)
 

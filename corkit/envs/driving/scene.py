@@ -137,8 +137,8 @@ def resolve_crash(road, ego, tow) -> bool:
     """If the ego crashed this step: take the hit vehicles off, keep the ego driving.
 
     Every other crashed vehicle is handed to ``tow(road, index)``, which re-spawns or removes it;
-    the ego's speed drops to the slowest party's (an obstacle's is 0) and a collision push
-    against an obstacle is applied at once. Returns whether a crash happened.
+    the ego's speed drops to the slowest party's (an obstacle's is 0) and it is pushed just clear
+    of an obstacle it touches (the minimum translation that separates them). Returns whether a crash happened.
     """
     if not ego.crashed:
         return False
@@ -146,9 +146,15 @@ def resolve_crash(road, ego, tow) -> bool:
     obstacles = [o for o in road.objects if o.crashed]
     slowest = min([road.vehicles[k].speed for k in partners] + [0.0 for _ in obstacles] + [ego.speed])
     ego.speed = max(0.0, float(slowest))
-    if obstacles and ego.impact is not None:
-        ego.position += ego.impact
     ego.impact = None
+    if obstacles:  # push the ego just clear of what it hit: it must not stay stuck in contact
+        from highway_env.utils import are_polygons_intersecting
+
+        still = np.zeros(2)
+        for o in obstacles:
+            touching, _, push = are_polygons_intersecting(ego.polygon(), o.polygon(), still, still)
+            if touching:
+                ego.position += 1.05 * push
     ego.crashed = False
     for o in obstacles:
         o.crashed = o.hit = False
