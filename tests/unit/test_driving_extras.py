@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from corkit import envs
+from corkit.envs import driving
 from corkit.envs.driving import metadrive as md
 from corkit.errors import CorkitError
 
@@ -58,6 +59,7 @@ def test_stub_assets_command_line(monkeypatch, tmp_path, capsys):
 def test_highway_env_absent_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "highway_env", None)  # import highway_env → ModuleNotFoundError
     monkeypatch.delitem(sys.modules, "corkit.envs.driving.highway", raising=False)
+    monkeypatch.delattr(driving, "highway", raising=False)  # `from package import name` looks here first
     with pytest.raises(CorkitError) as exc:
         envs.make("highway-safe")
     assert "pip install 'corkit[driving]'" in _one_line(exc)
