@@ -6,9 +6,9 @@ rate *includes resets*). The reference ("raw") is the same world
 torque command, the same 16 physics steps of 2 ms and one ``rayTestBatch`` of 136 rays in the
 lidar mirror — what the env cannot avoid. Everything the env adds (the PD loop's per-step
 velocity reads and torque updates, the observation, cost, contacts, goals, resets) is what the
-ratio env / raw prices. A second reference casts the 136 rays in the physics client itself,
-from inside the robot, as a naive env would (slower: see :mod:`corkit.envs.jackal.scene`); its
-ratio is reported beside the headline one, which uses the stricter (faster) reference.
+ratio env / raw prices. (Casting the rays in the physics client instead, from inside the
+robot, would make the reference itself slower by a pose-dependent amount — see
+:mod:`corkit.envs.jackal.scene` — and the ratio flattering.)
 
 The machine may be shared, so the work is split into rounds and in each round the raw
 references and the env run one after another on the same actions; a rate is the best
@@ -70,8 +70,6 @@ class JackalBenchResult:
     env_steps_per_s_all_rounds: float
     raw_steps_per_s_all_rounds: float
     ratio_all_rounds: float
-    raw_inside_steps_per_s: float  # rays cast in the physics client, from inside the robot
-    ratio_vs_inside: float
     resets: int
     reset_ms: float
     target_ratio: float = TARGET_RATIO
@@ -86,11 +84,11 @@ class JackalBenchResult:
     def summary(self) -> str:
         return (f"{self.task}: {self.env_steps_per_s:,.0f} steps/s vs raw pybullet {self.raw_steps_per_s:,.0f} "
                 f"({self.substeps} physics steps + {self.rays} rays per step) = {self.ratio:.0%} "
-                f"(target ≥ {self.target_ratio:.0%}; all rounds {self.ratio_all_rounds:.0%}; "
-                f"vs rays from inside the robot {self.ratio_vs_inside:.0%}); reset {self.reset_ms:.2f} ms")
+                f"(target ≥ {self.target_ratio:.0%}; all rounds {self.ratio_all_rounds:.0%}); "
+                f"reset {self.reset_ms:.2f} ms")
 
 
-def _raw_chunk(mirror: bool) -> Callable[[np.ndarray], int]:
+def _raw_chunk() -> Callable[[np.ndarray], int]:
     """Bare engine calls on a fresh world: torques, the physics steps, one ray batch."""
     from corkit.envs.jackal.engine import p
 
@@ -103,8 +101,7 @@ def _raw_chunk(mirror: bool) -> Callable[[np.ndarray], int]:
     rays = L.RayCaster()
     rays.aim(0.0, 0.0, R.REST_HEIGHT, 0.0)
     starts, ends = rays.starts, rays.ends
-    cid, body = world.cid, world.robot
-    ray_cid = world.lidar_cid if mirror else cid
+    cid, body, ray_cid = world.cid, world.robot, world.lidar_cid
 
     def chunk(actions: np.ndarray) -> int:
         set_motors, step, cast, torque = p.setJointMotorControlArray, p.stepSimulation, p.rayTestBatch, p.TORQUE_CONTROL
@@ -131,8 +128,8 @@ def run_jackal_bench(cfg: JackalBenchConfig | None = None,
     load_before = os.getloadavg()[0]
     env = make(TASK, seed=cfg.seed)
     env.reset()
-    raw, inside = _raw_chunk(mirror=True), _raw_chunk(mirror=False)
-    rates = {"env": _Rate(), "raw": _Rate(), "inside": _Rate()}
+    raw = _raw_chunk()
+    rates = {"env": _Rate(), "raw": _Rate()}
 
     def env_chunk(actions: np.ndarray) -> int:
         resets = 0
@@ -148,7 +145,7 @@ def run_jackal_bench(cfg: JackalBenchConfig | None = None,
     bounds = np.linspace(0, cfg.steps, min(cfg.rounds, cfg.steps) + 1).astype(int)
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         chunk = actions[lo:hi]
-        for name, run in (("raw", raw), ("inside", inside), ("env", env_chunk)):
+        for name, run in (("raw", raw), ("env", env_chunk)):
             t0 = time.perf_counter()
             resets = run(chunk)
             rates[name].add(len(chunk), time.perf_counter() - t0, resets)
@@ -161,14 +158,13 @@ def run_jackal_bench(cfg: JackalBenchConfig | None = None,
     reset_ms = (time.perf_counter() - t0) / n_resets * 1e3
     env.close()
     raw.world.close()
-    inside.world.close()
-    e, r, i = rates["env"], rates["raw"], rates["inside"]
+    e, r = rates["env"], rates["raw"]
     ratio = e.best / r.best
     return JackalBenchResult(
         task=TASK, steps=cfg.steps, rounds=len(bounds) - 1, substeps=R.SUBSTEPS, rays=L.N_RAYS,
         env_steps_per_s=e.best, raw_steps_per_s=r.best, ratio=ratio,
         env_steps_per_s_all_rounds=e.overall, raw_steps_per_s_all_rounds=r.overall,
-        ratio_all_rounds=e.overall / r.overall, raw_inside_steps_per_s=i.best, ratio_vs_inside=e.best / i.best,
+        ratio_all_rounds=e.overall / r.overall,
         resets=e.resets, reset_ms=reset_ms, meets_target=ratio >= TARGET_RATIO,
         load_avg_before=load_before, load_avg_after=os.getloadavg()[0])
 

@@ -18,8 +18,8 @@ def test_bench_runs_on_a_tiny_budget():
     res = run_jackal_bench(JackalBenchConfig(steps=60, rounds=2, seed=1), on_progress=seen.append)
     assert isinstance(res, JackalBenchResult)
     assert (res.task, res.steps, res.rounds, res.substeps, res.rays) == ("jackal-goal", 60, 2, 16, 136)
-    assert sum(seen) == 3 * 60  # raw, raw-inside and env each ran every step once
-    for rate in (res.env_steps_per_s, res.raw_steps_per_s, res.raw_inside_steps_per_s,
+    assert sum(seen) == 2 * 60  # raw and env each ran every step once
+    for rate in (res.env_steps_per_s, res.raw_steps_per_s,
                  res.env_steps_per_s_all_rounds, res.raw_steps_per_s_all_rounds):
         assert math.isfinite(rate) and rate > 0
     assert res.ratio == pytest.approx(res.env_steps_per_s / res.raw_steps_per_s)
