@@ -35,10 +35,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from corkit.envs.jackal.engine import p
 
 from corkit.envs.jackal import lidar as L
 from corkit.envs.jackal import robot as R
+from corkit.envs.jackal.engine import p
 from corkit.envs.jackal.layout import N_BOXES, sample_layout
 from corkit.envs.jackal.scene import World
 from corkit.errors import CorkitError

@@ -8,15 +8,15 @@ revolute joints (see :func:`_robot`).
 
 Walls and boxes are static *triangle meshes* of their boxes, not box shapes: Bullet casts a
 ray against a convex box with an iterative GJK cast, against a mesh with exact ray–triangle
-tests, which is twice as fast for the 136-ray batch (and as exact). Contacts of the (convex)
+tests, which made the 136-ray batch 1.7× faster here (and is as exact). Contacts of the (convex)
 robot with the static meshes are ordinary convex–triangle contacts.
 
 The lidar casts in a second DIRECT client, a *mirror* that holds copies of the walls and the
 boxes only (moved together with the originals). Why: the rays start at the chassis centre,
-inside the robot's own shapes, and Bullet runs its narrow-phase ray test against every shape
-whose bounding box a ray crosses before it applies a collision-filter mask — so even with the
-robot filtered out of the *results*, each batch paid up to 1.2 ms (10× the walls-and-boxes
-cost, depending on the pose) for GJK casts started inside the chassis, casters and wheels.
+inside the robot's own shapes, and Bullet still runs its narrow-phase ray test against every
+shape whose bounding box a ray crosses when a collision-filter mask keeps that shape out of
+the *results* (measured: each batch paid up to 1.2 ms, 10× the walls-and-boxes cost,
+depending on the pose, for GJK casts started inside the chassis, casters and wheels).
 The mirror sees exactly what the reference's lidar sees (geom group 2: walls and boxes; not
 the floor, not the robot) at the price of moving 8 boxes twice per reset.
 
@@ -28,9 +28,9 @@ rolling tyres ``TYRE`` (the floor only; see :func:`_robot`). Static pairs are ne
 from __future__ import annotations
 
 import numpy as np
-from corkit.envs.jackal.engine import p
 
 from corkit.envs.jackal import robot as R
+from corkit.envs.jackal.engine import p
 from corkit.envs.jackal.layout import BOX_HALF, N_BOXES
 
 OBSTACLE, FLOOR, ROBOT, TYRE = 1, 2, 4, 8
