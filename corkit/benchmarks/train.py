@@ -1,14 +1,17 @@
-"""``corkit bench train``: training throughput of PPO-Lag with Safe CoR, as ratios.
+"""``corkit bench train``: training throughput of an algorithm with Safe CoR, as ratios.
 
 Measured in one process, on the same task and number of envs:
 
 * the reference: the vector env stepped with uniformly random actions (no policy, no CoR);
-* a PPO-Lag run with CoR (``corkit.training.train``, default 2×512 networks unless overridden),
-  whose ``metrics.csv`` splits each iteration into collection, update and CoR time.
+* a run of ``--algo`` (default PPO-Lag) with CoR (``corkit.training.train``, default 2×512
+  networks unless overridden), whose ``metrics.csv`` splits each iteration into collection,
+  update and CoR time — and, for SDAC / OffTRC, the update into targets, critics and the
+  policy step.
 
 Reported: env steps/s of training *including* updates, the ratio of that to the raw
-random-action throughput, the rollout-only ratio, the update share and the CoR share of the
-training time (target < 2 %). The store is built from random arrays in a temporary directory
+random-action throughput, the rollout-only ratio, the update share (and its phases) and the
+CoR share of the training time (target < 2 %). Off-policy warm-up iterations (random actions,
+no update) are excluded from the training rate, so it measures the steady state. The store is built from random arrays in a temporary directory
 (its statistics, not its contents, decide the CoR cost).
 """
 
@@ -24,7 +27,7 @@ from typing import Any, Callable
 import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-from corkit import envs
+from corkit import algos, envs
 from corkit.training import metrics as metrics_mod
 
 
@@ -36,6 +39,7 @@ class TrainBenchConfig:
     raw_steps: int = 5_000      # random-action reference steps
     seed: int = 0
     threads: int = 0            # torch threads (0: torch's default)
+    algo: str = "ppo-lag"
     algo_overrides: dict[str, Any] = field(default_factory=dict)
 
 
@@ -82,21 +86,30 @@ def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = 
     raw = raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed)
     with tempfile.TemporaryDirectory(prefix="corkit-bench-train-") as tmp:
         store = _random_store(Path(tmp), env_id, spec.obs_dim, config.seed)
-        n_steps = int(config.algo_overrides.get("n_steps", min(5000, config.steps)))
+        default_n = min(5000, config.steps) if config.algo == "ppo-lag" else None
+        n_steps = int(config.algo_overrides.get("n_steps", default_n or getattr(algos.get(config.algo).Config(),
+                                                                                  "n_steps")))
         run_dir = train(TrainConfig(
-            algo="ppo-lag", env_id=env_id, steps=config.steps, out=str(Path(tmp) / "run"), seed=config.seed,
+            algo=config.algo, env_id=env_id, steps=config.steps, out=str(Path(tmp) / "run"), seed=config.seed,
             num_envs=config.num_envs, tensorboard=False, torch_threads=config.threads,
             checkpoint_every=10**9, algo_overrides={**config.algo_overrides, "n_steps": n_steps},
             cor=CorConfig(enabled=True, store=str(store))), callback=on_iteration)
         rows = metrics_mod.read(run_dir / "metrics.csv")
-    steps = int(rows[-1]["env_steps"])
-    collect = sum(float(r["collect_s"]) for r in rows)
-    update = sum(float(r["update_s"]) for r in rows)
-    cor = sum(float(r["cor_s"]) for r in rows)
+    trained = [r for r in rows if float(r.get("warmup") or "nan") != 1.0] or rows
+    value = lambda r, k: float(r[k]) if r.get(k, "nan") != "nan" else 0.0  # noqa: E731
+    per_iter = int(rows[0]["env_steps"])
+    steps = per_iter * len(trained)
+    collect = sum(float(r["collect_s"]) for r in trained)
+    update = sum(float(r["update_s"]) for r in trained)
+    cor = sum(float(r["cor_s"]) for r in trained)
     total = collect + update
     train_sps = steps / total
+    phases = {k: sum(value(r, k) for r in trained) / total for k in ("targets_s", "critics_s", "policy_s")}
     return {
-        "env": env_id, "num_envs": config.num_envs, "train_steps": steps, "iterations": len(rows),
+        "algo": config.algo, "env": env_id, "num_envs": config.num_envs, "train_steps": steps,
+        "iterations": len(trained), "warmup_iterations": len(rows) - len(trained),
+        "targets_share": phases["targets_s"], "critics_share": phases["critics_s"],
+        "policy_step_share": phases["policy_s"],
         "raw_env_steps_per_s": raw,
         "train_steps_per_s": train_sps,
         "rollout_steps_per_s": steps / collect,
@@ -110,5 +123,5 @@ def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = 
         "cor_mean": float(np.mean([float(r["cor_mean"]) for r in rows])),
         "hidden_sizes": list(config.algo_overrides.get("hidden_sizes", (512, 512))),
         "n_steps": n_steps,
-        "finite": all(math.isfinite(float(r["kl"])) for r in rows),
+        "finite": all(math.isfinite(float(r["kl"])) for r in trained),
     }

@@ -23,9 +23,11 @@ COLUMNS = (
     "multiplier", "value_loss", "cost_value_loss", "cor_mean", "steps_per_s",
     "cost_estimate", "case", "line_search_beta", "collect_s", "update_s", "cor_s",
     "cost_surrogate", "cost_std_estimate",
+    # the off-policy family: the imitation term, warm-up updates and the update's phases
+    "bc_log_likelihood", "warmup", "targets_s", "critics_s", "policy_s",
 )
 # Columns that measure wall-clock time: they differ between otherwise identical runs.
-TIMING_COLUMNS = ("time_s", "steps_per_s", "collect_s", "update_s", "cor_s")
+TIMING_COLUMNS = ("time_s", "steps_per_s", "collect_s", "update_s", "cor_s", "targets_s", "critics_s", "policy_s")
 
 
 def _fmt(value: Any) -> str:

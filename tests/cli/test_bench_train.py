@@ -1,0 +1,30 @@
+"""``corkit bench train``: the training rate against the raw env rate, per algorithm."""
+
+import pytest
+
+from cli_helpers import json_output, one_error_line
+
+
+@pytest.mark.parametrize("algo, sets, warmup", [
+    ("ppo-lag", ["n_steps=200", "value_epochs=2"], 0),
+    ("sdac", ["n_steps=200", "warmup_steps=400", "batch_size=400", "replay_size=2000", "value_epochs=2"], 1),
+])
+def test_bench_train_reports_ratios_and_phases(cli, algo, sets, warmup):
+    args = ["bench", "train", "--algo", algo, "--env", "toy-cmdp", "--steps", "800", "--raw-steps", "500",
+            "--hidden", "16", "--threads", "1", "--num-envs", "2", "--json"]
+    r = json_output(cli(*args, *[x for s in sets for x in ("--set", s)]))
+    assert r["algo"] == algo and r["env"] == "toy-cmdp"
+    assert r["warmup_iterations"] == warmup and r["iterations"] == 4 - warmup
+    assert r["train_steps"] == 200 * r["iterations"]
+    assert r["train_steps_per_s"] > 0 and r["raw_env_steps_per_s"] > 0
+    assert r["train_vs_raw"] == pytest.approx(r["train_steps_per_s"] / r["raw_env_steps_per_s"])
+    assert 0 < r["update_share"] < 1 and 0 <= r["cor_share"] < 1
+    phases = r["targets_share"] + r["critics_share"] + r["policy_step_share"]
+    if algo == "sdac":
+        assert 0 < phases <= r["update_share"] + 1e-9  # the phases are parts of the update
+    else:
+        assert phases == 0
+
+
+def test_bench_train_unknown_algorithm(cli):
+    assert "unknown algorithm 'nope'" in one_error_line(cli("bench", "train", "--algo", "nope"))
