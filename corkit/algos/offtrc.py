@@ -62,7 +62,7 @@ def centred(x: torch.Tensor) -> torch.Tensor:
 @dataclass
 class OffTRCConfig(SquashedTrustRegionConfig):
     log_std_init: float = -0.3
-    risk: float = 0.25             # Safe CoR's setting (the OffTRC paper: 0.25 as well)
+    risk: float = 0.25             # Safe CoR's setting for OffTRC (§V-A); the OffTRC code defaults to 0.125
     trace_clip: float = 1.0        # ρ = min(π/μ, trace_clip)
 
     def __post_init__(self) -> None:

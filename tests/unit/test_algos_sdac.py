@@ -13,7 +13,8 @@ from torch.distributions.transforms import TanhTransform
 from corkit import algos, envs
 from corkit.algos.buffers import Rollout
 from corkit.algos.sdac import SDAC, SDACConfig, cvar_surrogate
-from corkit.algos.squashed import TanhGaussianPolicy, random_behaviour, tanh_log_prob
+from corkit.algos.nets import gaussian_kl
+from corkit.algos.squashed import TanhGaussianPolicy, closed_form_step, random_behaviour, tanh_log_prob
 from corkit.errors import CorkitError
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
@@ -111,6 +112,42 @@ def test_tanh_gaussian_policy_init_clamp_and_log_prob():
     torch.testing.assert_close(tanh_log_prob(m, ls, u), dist.log_prob(torch.tanh(u)).sum(-1), rtol=1e-4, atol=1e-4)
     b = random_behaviour(5, 2, torch.Generator().manual_seed(0))
     torch.testing.assert_close(b["logp"], tanh_log_prob(torch.zeros(5, 2), torch.zeros(5, 2), b["u"]))
+
+
+def step_problem(cost_scale):
+    """A policy whose objective is its mean action and whose cost is cost_scale × that."""
+    torch.manual_seed(0)
+    policy = TanhGaussianPolicy(2, 1, (8,), log_std_init=-0.5)
+    obs = torch.randn(64, 2)
+    with torch.no_grad():
+        old_mean, old_log_std = policy(obs)
+
+    def surrogates():
+        mean, log_std = policy(obs)
+        return mean.mean(), cost_scale * mean.mean(), gaussian_kl(old_mean, old_log_std.exp(), mean, log_std.exp())
+
+    return policy, surrogates
+
+
+def test_closed_form_step_takes_the_reward_step_when_the_constraint_is_slack():
+    policy, surrogates = step_problem(0.0)
+    before = float(surrogates()[0].detach())
+    s = closed_form_step(list(policy.parameters()), surrogates, limit=1.0, max_kl=0.01, accept_kl=0.015)
+    assert s["case"] == 3.0 and s["step_accepted"] == 1.0 and s["multiplier"] == 0.0
+    assert 0.005 < s["kl"] <= 0.015 and float(surrogates()[0].detach()) > before
+    assert s["kl"] == pytest.approx(float(surrogates()[2].detach()), rel=1e-6)  # the KL reported is the final one
+
+
+def test_closed_form_step_recovers_when_infeasible_and_restores_when_nothing_is_acceptable():
+    policy, surrogates = step_problem(1.0)
+    cost0 = float(surrogates()[1].detach())
+    s = closed_form_step(list(policy.parameters()), surrogates, limit=cost0 - 10.0, max_kl=0.01, accept_kl=0.015)
+    assert s["case"] == 0.0 and s["step_accepted"] == 1.0 and float(surrogates()[1].detach()) < cost0
+    theta = [p.detach().clone() for p in policy.parameters()]
+    s = closed_form_step(list(policy.parameters()), surrogates, limit=1.0, max_kl=0.01, accept_kl=0.0,
+                         max_backtracks=3)
+    assert s["step_accepted"] == 0.0 and s["kl"] == 0.0 and s["line_search_beta"] == 0.0
+    assert all(torch.equal(a, b) for a, b in zip(theta, policy.parameters()))
 
 
 # ----------------------------------------------------------------------------- explore / warm-up
