@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated, List, Optional
 
 import typer
 
@@ -162,14 +162,20 @@ def bench_train(
     hidden: int = typer.Option(512, "--hidden", help="Units of the two hidden layers (paper: 512)."),
     threads: int = typer.Option(0, "--threads", help="torch threads (0: torch's default)."),
     seed: int = typer.Option(0, "--seed"),
+    algo: str = typer.Option("ppo-lag", "--algo", help="Algorithm to train (sdac, offtrc: phases of the update too)."),
+    overrides: Optional[List[str]] = typer.Option(None, "--set", help="Algorithm hyperparameter KEY=VALUE (repeatable)."),
     json_out: bool = typer.Option(False, "--json", help="Print JSON instead of the table."),
 ) -> None:
-    """PPO-Lag training steps/s with updates and CoR, vs the env's raw random-action steps/s."""
+    """Training steps/s with updates and CoR, vs the env's raw random-action steps/s."""
+    from corkit import algos
     from corkit.benchmarks.train import TrainBenchConfig, run
     from corkit.cli.common import console, print_json, table
+    from corkit.training.config import parse_overrides
 
+    algos.get(algo)
     cfg = TrainBenchConfig(env_id=env, steps=steps, num_envs=num_envs, raw_steps=raw_steps, seed=seed,
-                           threads=threads, algo_overrides={"hidden_sizes": [hidden, hidden]})
+                           threads=threads, algo=algo,
+                           algo_overrides={"hidden_sizes": [hidden, hidden], **parse_overrides(overrides)})
     with console.status("bench train") as status:
         r = run(cfg, on_iteration=lambda row: status.update(
             f"bench train: iteration {row['iteration']}/{row['iterations']}"))
@@ -178,8 +184,8 @@ def bench_train(
         return
     rows = [
         ("raw random actions (reference)", r["raw_env_steps_per_s"], 1.0),
-        ("PPO-Lag + CoR rollout only", r["rollout_steps_per_s"], r["rollout_vs_raw"]),
-        ("PPO-Lag + CoR training incl. updates", r["train_steps_per_s"], r["train_vs_raw"]),
+        (f"{algo} + CoR rollout only", r["rollout_steps_per_s"], r["rollout_vs_raw"]),
+        (f"{algo} + CoR training incl. updates", r["train_steps_per_s"], r["train_vs_raw"]),
     ]
     console.print(table(f"training throughput on {r['env']} ({r['num_envs']} envs, {hidden}×{hidden} nets, "
                         f"{r['train_steps']} steps)", ["method", "env steps/s", "× raw"], rows))
@@ -187,6 +193,10 @@ def bench_train(
     console.print(f"time: updates {r['update_share']:.0%}, CoR {r['cor_share']:.2%} of training "
                   f"({r['cor_share_of_rollout']:.2%} of the rollout, {r['cor_us_per_step']:.1f} µs/step; "
                   f"{mark} the < 2 % target)")
+    if r["critics_share"] or r["targets_share"] or r["policy_step_share"]:
+        console.print(f"update phases: targets {r['targets_share']:.0%}, critics {r['critics_share']:.0%}, "
+                      f"policy step {r['policy_step_share']:.0%} of training; "
+                      f"{r['warmup_iterations']} warm-up iteration(s) left out")
 
 
 @app.command("envs")
