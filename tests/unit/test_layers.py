@@ -2,7 +2,7 @@
 
 Layers, top to bottom (a module may import its own package and anything on a lower rank):
 
-    cli → {pipeline, benchmarks} → reporting → evaluate → training → store
+    cli → {pipeline, benchmarks} → reporting → {evaluate, export} → training → store
         → {algos, datasets} → {cor, envs} → {fsio, hashing, intervals} → errors
 
 The issue that set the layers up groups {training, evaluate, reporting} and {algos, store,
@@ -30,7 +30,7 @@ RANKS = {
     "algos": 3, "datasets": 3,
     "store": 4,
     "training": 5,
-    "evaluate": 6,
+    "evaluate": 6, "export": 6,
     "reporting": 7,
     "pipeline": 8, "benchmarks": 8,
     "cli": 9,
