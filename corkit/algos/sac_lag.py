@@ -23,10 +23,16 @@ is solved by alternating:
   episodes against d × their mean length (= d·T for fixed-length episodes). Episode sums are
   accumulated from the rollouts' shaped costs and dones (per-env running sums kept in the
   state across rollouts), so with CoR the constraint is C + λc·CoR ≤ d·T as in the paper.
-  ``multiplier="pid"``: :class:`~corkit.algos.pid_lagrange.PIDLagrangeMultiplier` (FSRL:
-  Kp 0.05, Ki 0.0005, Kd 0.1, episode-cost units); ``"log"``: the log-space Adam
-  multiplier of PPO-Lag (:class:`~corkit.algos.lagrange.LagrangeMultiplier`, lr 3e-2).
-  Episodes that ended during the warm-up (random actions) are not used.
+  ``multiplier="log"`` (default): the log-space Adam multiplier of PPO-Lag
+  (:class:`~corkit.algos.lagrange.LagrangeMultiplier`, lr 3e-2); ``"pid"``:
+  :class:`~corkit.algos.pid_lagrange.PIDLagrangeMultiplier` (FSRL: Kp 0.05, Ki 0.0005,
+  Kd 0.1, episode-cost units). Episodes that ended during the warm-up (random actions) are
+  not used. Why "log" is the default: on the toy CMDP (40k steps, 2 seeds, the settings of
+  ``tests/unit/test_algos_sac_learning.py``) it met the budget on average (cost 0.237 per
+  step against d = 0.25, reward −0.53 against the optimum −0.5) while the PID multiplier with
+  FSRL's gains stayed at 0.43–0.45: its derivative term follows the noise of a few episodes'
+  costs and its integral gain is small at this episode scale. Which keeps the budget better
+  on point-goal1 is still to be measured.
 
 **One cost critic, not two.** Clipped double Q fixes the reward critic's overestimation
 (the actor maximises over noisy Q). For a cost critic the mirrored bias is underestimation
@@ -60,7 +66,7 @@ from corkit.algos.pid_lagrange import PIDLagrangeMultiplier
 from corkit.algos.sac_common import (QEnsemble, SACCore, check_hidden_sizes, mean_stats, require,
                                      soft_bellman_target, validate_sac_fields)
 
-MULTIPLIERS = ("pid", "log")
+MULTIPLIERS = ("log", "pid")
 STEP_KEYS = ("value_loss", "cost_value_loss", "actor_loss", "entropy", "q_value", "cost_q_value", "bc_term")
 
 
@@ -85,7 +91,7 @@ class SACLagConfig:
     cost_critics: int = 1               # 1, or 2 (a twin, pessimistic max)
     max_grad_norm: float = 0.0          # 0: no clipping
     cost_limit: float = 0.025           # per-step threshold d; episode budget d·T
-    multiplier: str = "pid"             # "pid" (FSRL) or "log" (log-space Adam)
+    multiplier: str = "log"             # "log" (log-space Adam) or "pid" (FSRL)
     multiplier_init: float = 1.0        # log-space multiplier only (the PID one starts at 0)
     multiplier_lr: float = 3e-2         # log-space multiplier only
     pid_kp: float = 0.05
@@ -129,6 +135,7 @@ class SACLag:
         due = self.sac.ingest(rollout)
         stats = dict.fromkeys(("multiplier", "cost_estimate", "alpha", *STEP_KEYS), math.nan)
         stats["gradient_steps"] = float(due)
+        stats["warmup"] = float(due == 0)  # the trainer's flag: this update only stored the rollout
         if self.sac.experience.warming_up:
             return stats
         finished = self.sac.episodes.pop()

@@ -208,6 +208,7 @@ class WCSAC:
         due = self.sac.ingest(rollout)
         stats = dict.fromkeys(("multiplier", "alpha", *STEP_KEYS), math.nan)
         stats["gradient_steps"] = float(due)
+        stats["warmup"] = float(due == 0)  # the trainer's flag: this update only stored the rollout
         if self.sac.experience.warming_up:
             return stats
         limit = self.limit

@@ -34,7 +34,7 @@ def test_registry_knows_sac_lag():
 
 @pytest.mark.parametrize("over, match", [
     (dict(gamma=1.0), "gamma"), (dict(tau=0.0), "tau"), (dict(batch_size=0), "batch_size"),
-    (dict(multiplier="adam"), "unknown multiplier 'adam'; known: pid, log"), (dict(hidden_sizes=()), "hidden_sizes"),
+    (dict(multiplier="adam"), "unknown multiplier 'adam'; known: log, pid"), (dict(hidden_sizes=()), "hidden_sizes"),
     (dict(cost_critics=3), "cost_critics"), (dict(pid_kp=-1.0), "PID gains"), (dict(replay_size=10), "replay_size"),
     (dict(updates_per_step=0.0), "updates_per_step"), (dict(actor_lr=0.0), "actor_lr"),
 ])
@@ -103,7 +103,7 @@ def test_multiplier_rises_when_cost_exceeds_the_limit_and_stays_non_negative(mul
 
 def test_multiplier_uses_measured_episode_costs_against_d_times_length():
     torch.manual_seed(0)
-    algo = make(warmup_steps=0, pid_kp=1.0, pid_ki=0.0, pid_kd=0.0, cost_limit=0.1)
+    algo = make(multiplier="pid", warmup_steps=0, pid_kp=1.0, pid_ki=0.0, pid_kd=0.0, cost_limit=0.1)
     col = ToyCollector(2, 0)
     batch = col.rollout(algo, 50)  # one full 50-step episode per env
     stats = algo.update(batch)
