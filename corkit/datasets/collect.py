@@ -29,6 +29,7 @@ import numpy as np
 from corkit.datasets import lerobot as fmt
 from corkit.datasets.api import Dataset
 from corkit.datasets.catalog import open_catalog
+from corkit.envs import step_cv
 from corkit.errors import CorkitError
 
 
@@ -149,7 +150,7 @@ def run_episode(env, source: Source, *, seed: int, max_steps: int, act_dim: int,
         actions.append(action)
         rewards.append(float(reward))
         costs.append(float(info["cost"]))
-        violations.append(int(info.get("violation", 0)))
+        violations.append(step_cv(info))  # a contact termination counts the steps it cut off
         success = success or bool(info.get("success", False))
         if source.teleop is not None:
             source.teleop.observe(float(reward), float(info["cost"]), int(info.get("violation", 0)))

@@ -18,6 +18,12 @@ from corkit.envs.seeding import episode_seed
 
 INFO_KEYS = ("cost", "violation", "success")
 
+
+def step_cv(info: dict) -> int:
+    """The constraint violations (CV) a step counts: its 0/1 ``violation`` plus, when a task
+    ends the episode on contact (Jackal), the ``terminal_violations`` of the steps it cut off."""
+    return int(info.get("violation", 0)) + int(info.get("terminal_violations", 0))
+
 register(
     EnvSpec(
         id="toy-cmdp",
@@ -37,4 +43,4 @@ import corkit.envs.nav  # noqa: E402,F401
 import corkit.envs.jackal  # noqa: E402,F401  (pybullet: loaded when a task is made)
 import corkit.envs.driving  # noqa: E402,F401  (highway-env, MetaDrive: loaded when made)
 
-__all__ = ["EnvSpec", "INFO_KEYS", "episode_seed", "ids", "make", "register", "spec", "specs"]
+__all__ = ["EnvSpec", "INFO_KEYS", "episode_seed", "step_cv", "ids", "make", "register", "spec", "specs"]

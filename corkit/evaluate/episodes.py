@@ -8,6 +8,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from corkit.envs import step_cv
 from corkit.errors import CorkitError
 from corkit.intervals import summarize
 
@@ -60,7 +61,7 @@ class EpisodeAccumulator:
         self.length += 1
         self.reward += float(reward)
         self.cost += float(info["cost"])
-        self.violations += int(info["violation"])
+        self.violations += step_cv(info)
         self.success = self.success or bool(info["success"])
         for key in ("crash", "out_of_road"):
             if key in info:

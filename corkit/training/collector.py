@@ -143,6 +143,8 @@ class Collector:
             done = np.logical_or(terminated, truncated)
             costs = _info_value(infos, "cost", done, n)
             violations = _info_value(infos, "violation", done, n)
+            if "terminal_violations" in infos or "terminal_violations" in infos.get("final_info", {}):
+                violations = violations + _info_value(infos, "terminal_violations", done, n)
             rewards = np.asarray(rewards, np.float64)
             true_next = next_obs.copy()
             if done.any():
