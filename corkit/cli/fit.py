@@ -80,6 +80,8 @@ def describe_kernel(record: dict[str, Any]) -> str:
                 f"(held-out calibration error {info.get('calibration_error', float('nan')):.3f})")
     else:
         return "paper (the closed form of the paper's formula, exact)"
+    if "states_per_s" in info:
+        text += f", {info['states_per_s']:,.0f} states/s"
     if "fit_seconds" in info:
         text += f", fitted in {info['fit_seconds']:.1f} s"
     if "bytes" in info:

@@ -40,6 +40,8 @@ from corkit.store.stats import NORMALIZE, CorStats, SetStats, merge_all
 from corkit.store.store import Store, _check_hash, open_store
 
 REPORT_SCHEMA = "corkit-fit/2"
+SPEED_SAMPLE = 2000            # states timed through the fitted kernel (reported as states_per_s)
+SLOW_STATES_PER_S = 10_000     # below: a PPO-Lag iteration of 5000 steps spends > ~5 % in CoR
 KERNEL_FILE_GLOBS = ("knn-*.faiss", "classifier-*.pt")
 OnRows = Callable[[str, int, int], None]  # (phase, rows just processed, rows of that phase)
 SetDiagnostics = Separation  # the name corkit.store exported before kernels (one per kernel now)
@@ -323,6 +325,12 @@ def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
         on_rows(f"kernel {spec.name}", 0, 1)
     fitted = fit_kernel(spec, stats, {s: st.states(s) for s in layout.SETS},
                         {s: episode_ranges(st, s)[0] for s in layout.SETS}, cfg.recall_queries)
+    if spec.name != "paper":  # what training will see: states/s on a batch of expert states
+        sample = np.concatenate([np.asarray(st.states(s)[stride_sample(
+            np.arange(len(st.states(s))), SPEED_SAMPLE // 2)]) for s in layout.SETS])
+        t0 = time.perf_counter()
+        fitted.evaluator(sample)
+        fitted.info["states_per_s"] = len(sample) / max(time.perf_counter() - t0, 1e-9)
     if min(len(st.reward_states), len(st.safe_states)) >= 2:
         seps, holdout = held_out_separation(cfg, st, alpha, on_rows)
     else:
@@ -335,6 +343,11 @@ def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
         info["bytes"] = int(sum(f["bytes"] for f in files.values()))
     record = {"name": spec.name, "params": spec.params(), "files": files, "info": info}
     warning = _warning(cfg, seps, st)
+    if spec.name == "knn" and spec.index == "flat" and info["states_per_s"] < SLOW_STATES_PER_S:
+        note = (f"exact kNN search runs at {info['states_per_s']:,.0f} states/s on this store; an "
+                f"approximate index keeps training fast: --index ivf or hnsw (recall measured; "
+                f"see `corkit bench cor --kernel knn`)")
+        warning = note if warning is None else f"{warning}. Also: {note}"
     if holdout["episode_index_rebuilt"]:
         note = (f"store {st.path}: its episode index has inconsistent row offsets (a `store build` "
                 f"bug); the held-out split used offsets rebuilt from the episode lengths — rebuild "

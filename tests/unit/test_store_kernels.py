@@ -226,3 +226,17 @@ def test_knn_bad_input(tmp_path):
     with pytest.raises(CorkitError, match=r"shape \(N, 4\), got \(4,\)"):
         st.cor(np.zeros(4, np.float32))
     assert st.cor(np.zeros((0, 4), np.float32)).shape == (0,)
+
+
+def test_cli_defaults_are_the_library_defaults():
+    import inspect
+
+    from corkit.cli.fit import fit_command
+    from corkit.store.kernels import DEFAULT_EPOCHS, DEFAULT_HIDDEN, DEFAULT_K, parse_hidden
+
+    p = inspect.signature(fit_command).parameters
+    assert p["k"].default == DEFAULT_K and p["epochs"].default == DEFAULT_EPOCHS
+    assert parse_hidden(p["hidden"].default) == DEFAULT_HIDDEN and p["kernel"].default == "paper"
+    assert parse_hidden("none") == () and parse_hidden("32, 8") == (32, 8)
+    with pytest.raises(CorkitError, match="--hidden must be"):
+        parse_hidden("wide")
