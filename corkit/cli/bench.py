@@ -202,26 +202,45 @@ def bench_train(
 @app.command("envs")
 def envs_bench(
     steps: int = typer.Option(20_000, "--steps", min=1, help="Random-action steps per task (and per raw engine)."),
-    tasks: str = typer.Option("", "--tasks", help="Comma-separated task ids (default: every navigation task)."),
+    tasks: str = typer.Option("", "--tasks", help="Comma-separated task ids (default: every navigation task); "
+                              "jackal-goal, highway-safe, merge-safe get their own engine's reference."),
     rounds: int = typer.Option(5, "--rounds", min=1, help="Interleaved rounds (all runs see the same load; best kept)."),
     resets: int = typer.Option(20, "--resets", min=0, help="Resets timed on their own per task."),
     seed: int = typer.Option(0, "--seed"),
     json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
-    """Navigation-task steps/s including resets vs the raw MuJoCo engine stepping the same robot."""
+    """Task steps/s including resets vs the raw engine: MuJoCo stepping the same robot (navigation),
+    pybullet stepping plus one 136-ray batch (Jackal), highway-env's own step (driving)."""
     from corkit.benchmarks.envs import (TARGET_RATIO, TARGET_STEPS_PER_S, EnvsBenchConfig, nav_tasks,
                                         run_envs_bench)
     from corkit.cli.common import console, print_json, progress, table
+    from corkit.envs.registry import spec
 
     ids = [t.strip() for t in tasks.split(",") if t.strip()] or nav_tasks()
+    families = {t: spec(t).family for t in ids}  # unknown ids: one line listing the known ones
+    others = [t for t in ids if families[t] in ("jackal", "driving")]
+    ids = [t for t in ids if t not in others]
+    if others:
+        extra = _other_engines(others, steps, rounds, seed)
+        if not ids:
+            if json_out:
+                print_json(extra)
+            else:
+                for text in extra["text"]:
+                    console.print(text, highlight=False)
+            return
     cfg = EnvsBenchConfig(steps=steps, tasks=ids, rounds=rounds, resets=resets, seed=seed)
     robots = {_robot_of(t) for t in ids}
     with progress(transient=True) as bar:
         job = bar.add_task("bench envs", total=steps * (len(ids) + len(robots)), status="")
         r = run_envs_bench(cfg, on_progress=lambda n: bar.advance(job, n))
+    if others:
+        r["other_engines"] = {k: v for k, v in extra.items() if k != "text"}
     if json_out:
         print_json(r)
         return
+    for text in extra["text"] if others else []:
+        console.print(text, highlight=False)
     rows = [(row["task"], int(round(row["steps_per_s"])),
              "-" if row["reset_ms"] is None else f"{row['reset_ms']:.2f}",
              row["resets"], round(row["ratio_vs_raw"], 3)) for row in r["rows"]]
@@ -239,6 +258,25 @@ def envs_bench(
                       f"{ok(r['meets_ratio_target'])}")
     console.print(f"load average {r['load_avg_before']:.2f} → {r['load_avg_after']:.2f} on "
                   f"{r['cpu_count']} CPUs (shared machines lower both rates alike)")
+
+
+def _other_engines(tasks: list[str], steps: int, rounds: int, seed: int) -> dict:
+    """Jackal and driving tasks against their own engines (each bench module's reference)."""
+    out: dict = {"text": []}
+    if "jackal-goal" in tasks:
+        from corkit.benchmarks.jackal import JackalBenchConfig, run_jackal_bench
+
+        r = run_jackal_bench(JackalBenchConfig(steps=steps, rounds=rounds, seed=seed))
+        out["jackal"] = r.as_dict()
+        out["text"].append(r.summary())
+    driving = [t for t in tasks if t != "jackal-goal"]
+    if driving:
+        from corkit.benchmarks.driving import DrivingBenchConfig, format_driving_bench, run_driving_bench
+
+        r = run_driving_bench(DrivingBenchConfig(steps=steps, tasks=driving, rounds=rounds, seed=seed))
+        out["driving"] = r
+        out["text"].append(format_driving_bench(r))
+    return out
 
 
 def _robot_of(env_id: str) -> str:

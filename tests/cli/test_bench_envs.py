@@ -38,3 +38,13 @@ def test_envs_check_point_goal1(cli):
     res = cli("envs", "check", "point-goal1", "-n", "1", "--json")
     out = json_output(res)
     assert out["obs_dim"] == 24 and out["act_dim"] == 2 and out["steps"] == 1000
+
+
+def test_bench_envs_covers_jackal_and_driving_with_their_own_references(cli):
+    out = json_output(cli("bench", "envs", "--steps", "60", "--rounds", "1", "--tasks",
+                          "jackal-goal,highway-safe", "--json"))
+    j = out["jackal"]
+    assert j["task"] == "jackal-goal" and j["rays"] == 136 and j["ratio"] > 0
+    assert j["ratio"] == j["env_steps_per_s"] / j["raw_steps_per_s"]
+    rows = {r["env"]: r for r in out["driving"]["rows"]}
+    assert any("highway-safe" in name and "ratio_vs_raw" in r for name, r in rows.items())
