@@ -13,6 +13,7 @@ from corkit.cli import bench, envs, pipeline
 from corkit.cli import collect as collect_cli
 from corkit.cli import datasets as datasets_cli
 from corkit.cli import eval as eval_cli
+from corkit.cli import export as export_cli
 from corkit.cli import fit as fit_cli
 from corkit.cli import report as report_cli
 from corkit.cli import store as store_cli
@@ -70,6 +71,7 @@ app.add_typer(pipeline.app, name="pipeline", rich_help_panel=TOOLS)
 app.add_typer(datasets_cli.app, name="datasets", rich_help_panel=TOOLS)
 app.add_typer(envs.app, name="envs", rich_help_panel=TOOLS)
 app.add_typer(bench.app, name="bench", rich_help_panel=TOOLS)
+app.command("export", rich_help_panel=TOOLS)(export_cli.export_command)
 
 
 def main() -> None:
