@@ -13,7 +13,7 @@ mean ||s − x||² = ||s − μ||² + msd) by "distance to the nearest states th
 Search. One faiss index per set, holding z(x) of every state in row order:
 
 * ``flat`` — ``IndexFlatL2``: exact (the default);
-* ``hnsw`` — ``IndexHNSWFlat`` (M = 32, efConstruction = 40; efSearch = max(64, 2K));
+* ``hnsw`` — ``IndexHNSWFlat`` (M = 32, efConstruction = 200; efSearch = max(64, 2K));
 * ``ivf``  — ``IndexIVFFlat`` (nlist = 4·sqrt(n), capped at n/39 so k-means has 39 points per
   list; nprobe = 16; k-means on up to 64·nlist states at a regular stride).
 
@@ -46,7 +46,7 @@ from corkit.hashing import sha256_file
 from corkit.store.kernels import BatchKernel, Space
 
 HNSW_M = 32
-HNSW_EF_CONSTRUCTION = 40
+HNSW_EF_CONSTRUCTION = 200   # 40 (faiss's default) measured recall 0.85 on far queries; 200: >= 0.995
 IVF_NPROBE = 16
 IVF_POINTS_PER_LIST = 39     # faiss's own minimum for k-means
 IVF_TRAIN_PER_LIST = 64      # k-means sample per list (faiss's own cap is 256)

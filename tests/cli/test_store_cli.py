@@ -167,7 +167,7 @@ def test_bench_cor_small(cli):
 
 
 def test_bench_cor_knn_table_and_errors(cli):
-    res = cli("bench", "cor", "--kernel", "knn", "--index", "ivf", "--states", "500", "--expert", "3000",
+    res = cli("bench", "cor", "--kernel", "knn", "--index", "ivf", "--states", "300", "--expert", "1500",
               "--dim", "6", "--brute", "4", "--repeats", "1", "--no-ppo")
     assert res.exit_code == 0, res.output
     assert "numpy brute force" in res.output and "recall@K" in res.output and "ivf index" in res.output

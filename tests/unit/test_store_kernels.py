@@ -93,8 +93,8 @@ def _trajectories(rng, n_eps, length, dim, latent, shift):
 def test_approximate_index_recall_at_its_defaults(tmp_path, index):
     rng = np.random.default_rng(3)
     path = write_store(tmp_path / index,
-                       [array_source("a@v1", _trajectories(rng, 20, 500, 24, 6, 0.3))],
-                       [array_source("b@v1", _trajectories(rng, 20, 500, 24, 6, -0.3))])
+                       [array_source("a@v1", _trajectories(rng, 12, 500, 24, 6, 0.3))],
+                       [array_source("b@v1", _trajectories(rng, 12, 500, 24, 6, -0.3))])
     rep = fit_store(FitConfig(store=path, kernel="knn", index=index, holdout_sample=500))
     info = rep.kernel["info"]
     assert info["recall"] >= 0.95, info

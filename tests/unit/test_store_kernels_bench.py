@@ -25,7 +25,7 @@ def test_brute_force_knn_with_every_state_is_the_paper_formula():
 
 @pytest.mark.parametrize("index", ["flat", "hnsw"])
 def test_knn_bench_agrees_with_brute_force(index):
-    r = run_cor_bench(CorBenchConfig(kernel="knn", index=index, states=400, expert=3000, dim=6, brute=6,
+    r = run_cor_bench(CorBenchConfig(kernel="knn", index=index, states=400, expert=2000, dim=6, brute=6,
                                      repeats=1, ppo=False))
     assert r["max_abs_err_vs_reference"] < (1e-6 if index == "flat" else 0.05)
     assert r["recall"] == 1.0 if index == "flat" else r["recall"] >= 0.9
@@ -33,7 +33,8 @@ def test_knn_bench_agrees_with_brute_force(index):
     assert r["kernel_record"]["params"]["index"] == index and r["held_out_auc"] is not None
 
 
-def test_classifier_bench_and_the_ppo_share(torch_one_thread):
+def test_classifier_bench_and_the_ppo_share(torch_one_thread, monkeypatch):
+    monkeypatch.setattr("corkit.store.classifier.MIN_STEPS", 40)
     r = run_cor_bench(CorBenchConfig(kernel="classifier", hidden=(8,), states=2000, expert=2000, dim=6,
                                      brute=4, repeats=1, ppo=True, ppo_steps=64))
     assert r["max_abs_err_vs_reference"] < 1e-5

@@ -23,6 +23,12 @@ def _one_thread(torch_one_thread):
     yield
 
 
+@pytest.fixture
+def fast(monkeypatch):
+    """Tests that do not judge the fit: fewer optimiser steps on their small stores."""
+    monkeypatch.setattr("corkit.store.classifier.MIN_STEPS", 40)
+
+
 def _gaussians(tmp_path, name="g", n_eps=10, length=200, dim=2, shift=SHIFT, seed=0):
     rng = np.random.default_rng(seed)
     e0 = np.eye(dim)[0]
@@ -65,7 +71,7 @@ def test_classifier_is_calibrated_on_two_known_gaussians(tmp_path, hidden):
     assert sep.kernel == "classifier" and 0.8 < sep.auc < 0.9   # Bayes AUC = Φ(2·0.75/√2) ≈ 0.856
 
 
-def test_output_stays_inside_the_unit_interval(tmp_path):
+def test_output_stays_inside_the_unit_interval(tmp_path, fast):
     path = _gaussians(tmp_path, shift=5.0, n_eps=4, length=100)   # perfectly separable
     rep = fit_store(FitConfig(store=path, kernel="classifier", hidden=(8,)))
     assert rep.separation[0].auc == 1.0
@@ -96,7 +102,7 @@ def test_platt_scaling_against_a_grid_search():
         platt_fit([1.0, 2.0], [True, True])
 
 
-def test_weights_are_tensors_seeded_recorded_and_reported(tmp_path):
+def test_weights_are_tensors_seeded_recorded_and_reported(tmp_path, fast):
     path = _gaussians(tmp_path, n_eps=4, length=100)
     rep = fit_store(FitConfig(store=path, kernel="classifier", hidden=(8, 4)))
     rec = json.loads((path / "stats.json").read_text())["kernel"]
@@ -115,7 +121,7 @@ def test_weights_are_tensors_seeded_recorded_and_reported(tmp_path):
     assert [p.name for p in path.glob("classifier-*.pt")] == [other.kernel["files"]["weights"]["name"]]
 
 
-def test_torch_input_and_bad_states(tmp_path):
+def test_torch_input_and_bad_states(tmp_path, fast):
     path = _gaussians(tmp_path, n_eps=4, length=100)
     fit_store(FitConfig(store=path, kernel="classifier", hidden=(8,), normalize="standard"))
     st = corkit.store.open(path)
@@ -133,7 +139,7 @@ def test_torch_input_and_bad_states(tmp_path):
         st.cor(np.zeros((3, 5), np.float32))
 
 
-def test_corrupt_or_mismatched_weights_are_one_line(tmp_path):
+def test_corrupt_or_mismatched_weights_are_one_line(tmp_path, fast):
     path = _gaussians(tmp_path, n_eps=4, length=100)
     fit_store(FitConfig(store=path, kernel="classifier", hidden=(8,)))
     d = json.loads((path / "stats.json").read_text())
