@@ -18,7 +18,7 @@ import torch
 
 from corkit.algos import trust_region as tr
 from corkit.algos.buffers import Rollout, gae
-from corkit.algos.nets import GaussianPolicy, ObsNormalizer, PolicyChange, ValueNet
+from corkit.algos.nets import GaussianPolicy, ObsNormalizer, PolicyChange, RolloutActor, ValueNet
 
 
 @dataclass
@@ -77,6 +77,12 @@ class OnPolicyAlgorithm:
         a = mean if deterministic else mean + std * torch.randn_like(mean)
         a = a.numpy()
         return a[0] if single else a
+
+    def rollout_actor(self) -> RolloutActor:
+        """``act(obs)`` (sampled) for one rollout, without its per-call overhead and with the
+        same numbers: the trainer makes one per rollout (the policy and the normaliser change
+        only in ``update``)."""
+        return RolloutActor(self.policy, self.normalizer)
 
     # ------------------------------------------------------------- estimation
     def add_critic(self, name: str, positive: bool = False) -> ValueNet:

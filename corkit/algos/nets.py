@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -153,3 +154,56 @@ class ObsNormalizer(nn.Module):
             return obs
         out = (obs.to(torch.float64) - self.mean) / torch.sqrt(self.var + self.eps)
         return out.clamp(-self.clip, self.clip).to(obs.dtype)
+
+
+_FAST_ACTIVATIONS = {nn.ReLU: torch.relu, nn.Tanh: torch.tanh}
+
+
+class RolloutActor:
+    """``mean + std · ε`` for a frozen policy and normaliser: the per-step acting of a rollout
+    without the per-call module and dtype overhead, bit-identical to
+    ``OnPolicyAlgorithm.act(obs)``.
+
+    Valid while the policy's parameters and the normaliser's statistics stay unchanged, i.e.
+    for one rollout (the algorithms change both only in ``update``); make a new one after.
+    What it saves, per call: the module calls (``nn.Sequential``, ``nn.Linear``, …), the
+    normaliser's ``count`` check and ``sqrt(var + eps)``, ``exp(log_std)`` and two tensor
+    conversions. The normalisation runs in float64 numpy (the same correctly rounded
+    subtract, divide, clip and cast as the torch path); the layers are the same
+    ``torch.nn.functional.linear`` calls on the same tensors; the noise is drawn from torch's
+    global generator exactly as ``torch.randn_like(mean)`` draws it.
+    """
+
+    def __init__(self, policy: GaussianPolicy, normalizer: "ObsNormalizer"):
+        with torch.no_grad():
+            self.obs_dim = policy.obs_dim
+            self.layers: list = []
+            for m in policy.mean_net:
+                if isinstance(m, nn.Linear):
+                    self.layers.append((m.weight.detach(), m.bias.detach()))
+                else:
+                    self.layers.append(_FAST_ACTIVATIONS.get(type(m), m))
+            self.squash = policy.squash
+            self.std = torch.exp(policy.log_std.detach().clamp(-20.0, 2.0)).numpy().copy()
+            self.normalize = normalizer.enabled and float(normalizer.count) != 0.0
+            if self.normalize:
+                self.mean = normalizer.mean.numpy().copy()
+                self.denom = torch.sqrt(normalizer.var + normalizer.eps).numpy().copy()
+                self.clip = normalizer.clip
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Sampled (unclipped) actions for raw observations shaped (N, obs_dim)."""
+        x = np.asarray(obs, np.float32).reshape(-1, self.obs_dim)
+        if self.normalize:
+            y = (x.astype(np.float64) - self.mean) / self.denom
+            np.maximum(y, -self.clip, out=y)  # clamp(−clip, clip), NaN kept, as torch.clamp
+            np.minimum(y, self.clip, out=y)
+            x = y.astype(np.float32)
+        h = torch.from_numpy(np.ascontiguousarray(x))
+        with torch.no_grad():
+            for layer in self.layers:
+                h = torch.nn.functional.linear(h, *layer) if isinstance(layer, tuple) else layer(h)
+            if self.squash:
+                h = torch.tanh(h)
+            noise = torch.randn(h.shape, dtype=h.dtype)
+        return h.numpy() + self.std * noise.numpy()

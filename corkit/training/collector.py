@@ -6,6 +6,13 @@
   So there is no dummy reset step in the rollout, the step's cost/violation are read from the
   final info, and a truncated step bootstraps from the final observation.
 * CoR shaping (when on) is applied to the finished rollout in one batched call.
+* Acting is cheap per step: an algorithm with ``rollout_actor()`` (the on-policy family) hands
+  a frozen acting function for the rollout (same numbers as ``act``, without its per-call
+  overhead), and torch runs on one thread while the batch is small (≤
+  :data:`ACT_THREADS_MAX_BATCH` envs): a forward pass of a few rows cannot use a second
+  thread, and waking one costs far more than the pass on a busy CPU (a 512×512 forward at
+  batch 1 measured 13.7 ms with two threads, 0.33 ms with one). The thread count is restored
+  for the CoR call and the update; the numbers do not depend on it (the same matmuls run).
 * :class:`EpisodeSeeder` reseeds every episode from (seed, env index, episode number). The
   episode counters are part of a checkpoint, so after ``--resume`` every later episode starts
   from exactly the state it would have had without the interruption. (Episodes still running
@@ -16,12 +23,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 from functools import partial
 
 import gymnasium as gym
 import numpy as np
+import torch
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from corkit import envs
@@ -42,6 +51,24 @@ class EpisodeSeeder(gym.Wrapper):
             seed = episode_seed(self.base_seed, self.env_index, self.episode)
         self.episode += 1
         return self.env.reset(seed=seed, options=options)
+
+
+# Up to this many envs per step, acting runs on one torch thread (see the module docstring).
+ACT_THREADS_MAX_BATCH = 8
+
+
+@contextlib.contextmanager
+def acting_threads(batch: int):
+    """One torch thread while acting on ``batch`` ≤ ACT_THREADS_MAX_BATCH rows; restored after."""
+    before = torch.get_num_threads()
+    if batch > ACT_THREADS_MAX_BATCH or before == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _make_env(env_id: str, seed: int, index: int, overrides: dict) -> gym.Env:
@@ -128,38 +155,10 @@ class Collector:
         """
         stats = CollectStats()
         start = time.perf_counter()
-        n = self.num_envs
-        explore = getattr(algo, "explore", None)
         buffer.reset()
         finished: list[tuple[int, int, np.ndarray]] = []  # (t, env, [reward, cost, violations, length])
-        while not buffer.full:
-            obs = self.obs
-            if explore is not None:  # off-policy: the behaviour log-prob etc. go into the rollout
-                actions, extras = explore(obs)
-                actions = np.asarray(actions, dtype=np.float32).reshape(n, self.act_dim)
-            else:
-                actions, extras = np.asarray(algo.act(obs), dtype=np.float32).reshape(n, self.act_dim), None
-            next_obs, rewards, terminated, truncated, infos = self.vec.step(self.to_env(actions))
-            done = np.logical_or(terminated, truncated)
-            costs = _info_value(infos, "cost", done, n)
-            violations = _info_value(infos, "violation", done, n)
-            if "terminal_violations" in infos or "terminal_violations" in infos.get("final_info", {}):
-                violations = violations + _info_value(infos, "terminal_violations", done, n)
-            rewards = np.asarray(rewards, np.float64)
-            true_next = next_obs.copy()
-            if done.any():
-                for i in np.flatnonzero(done):
-                    true_next[i] = infos["final_obs"][i]
-            t = buffer.pos
-            buffer.add(obs, actions, rewards, costs, terminated, done, true_next, extras)
-            self._acc += np.stack([rewards, costs, violations, np.ones(n)])
-            stats.steps += n
-            stats.raw_cost += float(costs.sum())
-            stats.violations += int(violations.sum())
-            for i in np.flatnonzero(done):
-                finished.append((t, int(i), self._acc[:, i].copy()))
-                self._acc[:, i] = 0.0
-            self.obs = next_obs
+        with acting_threads(self.num_envs):
+            self._steps(algo, buffer, stats, finished)
         cor_sums = self._shape(buffer, finished)
         for (t, i, a), cor_sum in zip(finished, cor_sums):
             r_shaped, c_shaped = self.shaper.shape(a[0], a[1], cor_sum) if self.shaper else (a[0], a[1])
@@ -169,6 +168,52 @@ class Collector:
             stats.cor_sum = float(self._last_cor.sum())
         stats.seconds = time.perf_counter() - start
         return stats
+
+    def _steps(self, algo, buffer: RolloutBuffer, stats: CollectStats,
+               finished: list[tuple[int, int, np.ndarray]]) -> None:
+        """Step the vector env until ``buffer`` is full (raw rewards and costs)."""
+        n, act_dim = self.num_envs, self.act_dim
+        explore = getattr(algo, "explore", None)
+        if explore is None:  # on-policy: a frozen acting function for this rollout, else act()
+            maker = getattr(algo, "rollout_actor", None)
+            act = maker() if maker is not None else algo.act
+        unit_box = bool(np.all(self.action_low == -1.0) and np.all(self.action_high == 1.0))
+        acc, ones = self._acc, np.ones(n)
+        while not buffer.full:
+            obs = self.obs
+            if explore is not None:  # off-policy: the behaviour log-prob etc. go into the rollout
+                actions, extras = explore(obs)
+                actions = np.asarray(actions, dtype=np.float32).reshape(n, act_dim)
+            else:
+                actions, extras = np.asarray(act(obs), dtype=np.float32).reshape(n, act_dim), None
+            env_actions = np.clip(actions, -1.0, 1.0) if unit_box else self.to_env(actions)
+            next_obs, rewards, terminated, truncated, infos = self.vec.step(env_actions)
+            done = np.logical_or(terminated, truncated)
+            any_done = bool(done.any())
+            costs = _info_value(infos, "cost", done, n)
+            violations = _info_value(infos, "violation", done, n)
+            if "terminal_violations" in infos or "terminal_violations" in infos.get("final_info", {}):
+                violations = violations + _info_value(infos, "terminal_violations", done, n)
+            rewards = np.asarray(rewards, np.float64)
+            true_next = next_obs
+            if any_done:
+                true_next = next_obs.copy()
+                for i in np.flatnonzero(done):
+                    true_next[i] = infos["final_obs"][i]
+            t = buffer.pos
+            buffer.add(obs, actions, rewards, costs, terminated, done, true_next, extras)
+            acc[0] += rewards
+            acc[1] += costs
+            acc[2] += violations
+            acc[3] += ones
+            stats.steps += n
+            stats.raw_cost += float(costs.sum())
+            stats.violations += int(violations.sum())
+            if any_done:
+                for i in np.flatnonzero(done):
+                    finished.append((t, int(i), acc[:, i].copy()))
+                    acc[:, i] = 0.0
+            self.obs = next_obs
 
     def _shape(self, buffer: RolloutBuffer, finished: list[tuple[int, int, np.ndarray]]) -> list[float]:
         """Add λr·CoR / λc·CoR to the buffer's rewards / costs; CoR sums of finished episodes."""
