@@ -20,10 +20,7 @@ def export_command(
 ) -> None:
     """Export the deterministic policy, its observation normaliser folded in, ending in env actions.
 
-    Input `obs` (batch, obs_dim) float32 raw observations; output `action` (batch, act_dim) in the
-    task's bounds. The metadata names the env, dims, action bounds, algorithm, policy id, source
-    checkpoint sha256 and corkit version. The file is checked against the policy (max |Δ| < 1e-5)
-    before it is renamed into place.
+    Input `obs`: (batch, obs_dim) float32 raw observations; output `action`: (batch, act_dim) in the task's bounds. The metadata names the env, dims, action bounds, algorithm, policy id, source checkpoint sha256 and corkit version. The file is checked against the policy (max |Δ| < 1e-5) before it is renamed into place; `--out` in a missing folder creates the folder. `examples/run_exported_policy.py` runs an ONNX file with onnxruntime alone.
     """
     from corkit.export import ExportConfig, run_export
 

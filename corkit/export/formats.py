@@ -27,7 +27,7 @@ OPSET = 17
 TORCHSCRIPT_META = "corkit.json"
 
 
-def _onnx():
+def require_onnx():
     try:
         import onnx
         import onnxruntime
@@ -39,7 +39,7 @@ def _onnx():
 
 # ----------------------------------------------------------------------------- ONNX
 def write_onnx(module: torch.nn.Module, path: Path, obs_dim: int, metadata: dict[str, str]) -> None:
-    onnx, _ = _onnx()
+    onnx, _ = require_onnx()
     example = torch.zeros(2, int(obs_dim), dtype=torch.float32)
     with warnings.catch_warnings():  # the deprecation notice of the TorchScript-based exporter
         warnings.simplefilter("ignore")
@@ -57,7 +57,7 @@ def write_onnx(module: torch.nn.Module, path: Path, obs_dim: int, metadata: dict
 
 
 def run_onnx(path: Path) -> Callable[[np.ndarray], np.ndarray]:
-    _, ort = _onnx()
+    _, ort = require_onnx()
     options = ort.SessionOptions()
     options.intra_op_num_threads = options.inter_op_num_threads = 1
     session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
@@ -65,7 +65,7 @@ def run_onnx(path: Path) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def onnx_metadata(path: Path) -> dict[str, str]:
-    _, ort = _onnx()
+    _, ort = require_onnx()
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     return dict(session.get_modelmeta().custom_metadata_map)
 

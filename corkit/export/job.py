@@ -183,7 +183,7 @@ def run_export(cfg: ExportConfig) -> ExportResult:
     out = Path(cfg.out)
     fsio.check_output_file(out, "--out")
     if fmt == "onnx":
-        formats._onnx()  # a missing runtime is said before the checkpoint is read
+        formats.require_onnx()  # a missing runtime is said before the checkpoint is read
     if cfg.verify and int(cfg.verify_batch) < 1:
         raise CorkitError(f"verify_batch must be at least 1 (got {cfg.verify_batch})")
 

@@ -112,3 +112,10 @@ def test_bad_input_gets_one_line(cli, jackal_run, tmp_path):
     assert "is not a writable folder; choose another --out" in line
     assert "does not exist" in one_error_line(cli("export", "--run", tmp_path / "nope", "--out", tmp_path / "p.onnx"))
     assert not list(tmp_path.glob("*.onnx")) and not list(tmp_path.glob(".*.tmp"))
+
+
+def test_export_is_listed_with_the_tools(cli):
+    res = cli("--help")
+    assert res.exit_code == 0 and "export" in res.output
+    res = cli("export", "--help")
+    assert res.exit_code == 0 and "--format" in res.output and "--checkpoint" in res.output
