@@ -48,7 +48,9 @@ Order per gradient step: reward critics (soft Bellman, twin, as SAC-Lag), cost c
 (every ``policy_delay``-th step) actor, temperature and polyak targets, then β. Defaults are
 the reference's: 2×512, lr 1e-3 for everything, 20 quantiles, batch 256, τ 0.005, replay 1e6,
 100 updates every 100 steps after 500 warm-up steps, target entropy −|A|, β lr 1e-3·50,
-damping 10, α₀ = softplus(0) = ln 2 for both the temperature and β.
+damping 10, α₀ = softplus(0) = ln 2 for both the temperature and β (corkit tunes the
+temperature in log space, as for SAC-Lag; the reference steps softplus⁻¹(α) — the same fixed
+point, entropy = target).
 """
 
 from __future__ import annotations
@@ -236,10 +238,9 @@ class WCSAC:
             z_next = sac.target("cost_z")(b["next_obs"], next_a, next_taus)
             not_term = 1.0 - b["terminated"].float()
             z_target = b["costs"].unsqueeze(-1) + c.gamma * not_term.unsqueeze(-1) * z_next
-        z = self.cost_z(obs, actions, torch.cat([taus, tail_taus], -1))  # one pass for both fraction sets
-        loss = quantile_huber_loss(z[:, :n], z_target, taus, next_widths)
+            batch_cvar = float(cvar(self.cost_z(obs, actions, tail_taus), tail_widths).mean())  # before the step
+        loss = quantile_huber_loss(self.cost_z(obs, actions, taus), z_target, taus, next_widths)
         sac.optimise("cost_z", loss)
-        batch_cvar = float(cvar(z[:, n:].detach(), tail_widths).mean())
         damping = c.damp_scale * (limit - batch_cvar)
         beta = self.multiplier.value
         row.update(cost_value_loss=float(loss.detach()), cost_estimate=batch_cvar, damping=damping)
