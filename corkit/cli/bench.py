@@ -273,7 +273,8 @@ def _other_engines(tasks: list[str], steps: int, rounds: int, seed: int) -> dict
     if driving:
         from corkit.benchmarks.driving import DrivingBenchConfig, format_driving_bench, run_driving_bench
 
-        r = run_driving_bench(DrivingBenchConfig(steps=steps, tasks=driving, rounds=rounds, seed=seed))
+        r = run_driving_bench(DrivingBenchConfig(steps=steps, tasks=driving, rounds=rounds, seed=seed,
+                                                 profile_steps=min(600, steps), context=False))
         out["driving"] = r
         out["text"].append(format_driving_bench(r))
     return out

@@ -47,7 +47,7 @@ def test_build_from_datasets_with_filter_and_human(tmp_path, root):
     st = corkit.store.open(out)
     A, B = np.asarray(st.reward_states), np.asarray(st.safe_states)
     np.testing.assert_allclose(st.cor(B), brute_cor(B, A, B), rtol=1e-5)
-    assert rep.sets[1].n_states == len(B)
+    assert rep.content_hash == st.content_hash and rep.kernel["name"] == "paper"
 
 
 def test_actions_of_datasets_are_kept(tmp_path, root):

@@ -169,7 +169,7 @@ def test_bad_training_input(tmp_path):
         train(tiny(tmp_path, algo="trpo", algo_overrides={"max_kll": 1}))
     with pytest.raises(CorkitError, match="use --cost-limit .per-step d., not --set cost_limit"):
         train(tiny(tmp_path, algo="ppo-lag", algo_overrides={"cost_limit": 0.5}))  # was silently ignored
-    with pytest.raises(CorkitError, match="--risk is TRC's CVaR level"):
+    with pytest.raises(CorkitError, match=r"--risk \(a CVaR level\) applies to offtrc, sdac, trc, wcsac; algorithm 'cpo'"):
         train(tiny(tmp_path, algo="cpo", risk=0.5))
     with pytest.raises(CorkitError, match="unknown task id 'nope'"):
         train(TrainConfig(algo="trpo", env_id="nope", steps=10, out=str(tmp_path / "x")))
