@@ -174,6 +174,25 @@ def _remove_empty(dirs: list[Path]) -> None:
             return
 
 
+def _verify(path: Path, fmt: str, obs: np.ndarray, expected: np.ndarray, metadata: dict[str, str],
+            policy_id: str, out: Path) -> float:
+    """The largest |file − policy| over ``obs`` and its first row alone (the batch axis is not
+    fixed to the export's example size); a CorkitError above :data:`TOLERANCE`."""
+    run = formats.FORMATS[fmt]["run"](path)
+    got = np.asarray(run(obs), np.float32)
+    one = np.asarray(run(obs[:1]), np.float32)
+    if got.shape != expected.shape or one.shape != expected[:1].shape:
+        raise CorkitError(f"the exported {fmt} policy returned actions shaped {got.shape}, expected "
+                          f"{expected.shape}; {out} not written")
+    diff = float(max(np.max(np.abs(got - expected)), np.max(np.abs(one - expected[:1]))))
+    if not diff < TOLERANCE:
+        raise CorkitError(f"the exported {fmt} policy differs from {policy_id} by up to {diff:.3g} "
+                          f"(> {TOLERANCE:g}); {out} not written")
+    if formats.FORMATS[fmt]["metadata"](path) != metadata:
+        raise CorkitError(f"the metadata of the exported {fmt} file did not read back; {out} not written")
+    return diff
+
+
 def run_export(cfg: ExportConfig) -> ExportResult:
     """Export the policy of ``cfg.run`` / ``cfg.checkpoint`` to ``cfg.out``; see the module doc."""
     source = _source(cfg)
@@ -191,7 +210,6 @@ def run_export(cfg: ExportConfig) -> ExportResult:
     built = build_module(loaded)
     module, stages = built.module, built.stages
     metadata = policy_metadata(loaded, built)
-    writer, runner = formats.FORMATS[fmt]["write"], formats.FORMATS[fmt]["run"]
     obs = probe_observations(module, loaded.obs_dim, cfg.verify_batch)
     expected = np.asarray(loaded.act(obs, deterministic=True), np.float32)
 
@@ -199,20 +217,9 @@ def run_export(cfg: ExportConfig) -> ExportResult:
     diff: float | None = None
     try:
         with fsio.atomic_path(out) as tmp:
-            writer(module, tmp, loaded.obs_dim, metadata)
+            formats.FORMATS[fmt]["write"](module, tmp, loaded.obs_dim, metadata)
             if cfg.verify:
-                run = runner(tmp)
-                got = np.asarray(run(obs), np.float32)
-                one = np.asarray(run(obs[:1]), np.float32)  # the batch axis is not fixed to the example's
-                if got.shape != expected.shape or one.shape != (1, loaded.act_dim):
-                    raise CorkitError(f"the exported {fmt} policy returned actions shaped {got.shape}, "
-                                      f"expected {expected.shape}; {out} not written")
-                diff = float(max(np.max(np.abs(got - expected)), np.max(np.abs(one - expected[:1]))))
-                if not diff < TOLERANCE:
-                    raise CorkitError(f"the exported {fmt} policy differs from {loaded.policy_id} by up to "
-                                      f"{diff:.3g} (> {TOLERANCE:g}); {out} not written")
-                if formats.FORMATS[fmt]["metadata"](tmp) != metadata:
-                    raise CorkitError(f"the metadata of the exported {fmt} file did not read back; {out} not written")
+                diff = _verify(tmp, fmt, obs, expected, metadata, loaded.policy_id, out)
     except BaseException:
         _remove_empty(created)
         raise
