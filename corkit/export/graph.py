@@ -118,15 +118,13 @@ def _squashed_parts(algo) -> tuple[TanhGaussianPolicy, ObsNormalizer | None]:
 
 
 def policy_parts(loaded: LoadedPolicy) -> PolicyParts:
-    """The networks ``loaded.act(obs, deterministic=True)`` runs, taken from the loaded policy.
-
-    Reads LoadedPolicy's internals (``_net``, ``_norm``, ``_algo``, ``_low``, ``_high``):
-    it has no public accessor for them yet, and taking the very modules it acts with keeps
-    the export and ``act`` from drifting apart."""
-    low, high = np.asarray(loaded._low, np.float32), np.asarray(loaded._high, np.float32)
+    """The networks ``loaded.act(obs, deterministic=True)`` runs, taken from the loaded policy
+    (the very modules it acts with, so the export and ``act`` cannot drift apart)."""
+    low, high = loaded.action_low.astype(np.float32), loaded.action_high.astype(np.float32)
     if loaded.kind == "gaussian":
-        return PolicyParts("gaussian", GaussianMean(loaded._net), loaded._norm, low, high)
-    policy, norm = _squashed_parts(loaded._algo)
+        net, norm = loaded.modules()
+        return PolicyParts("gaussian", GaussianMean(net), norm, low, high)
+    policy, norm = _squashed_parts(loaded.modules())
     return PolicyParts(loaded.kind, SquashedMean(policy), norm, low, high)
 
 

@@ -69,6 +69,19 @@ class LoadedPolicy:
         self._algo = cls(self.obs_dim, self.act_dim, cls.Config(**table))
         self._algo.load_state_dict(data["state"])
 
+    @property
+    def action_low(self) -> np.ndarray:
+        return self._low.copy()
+
+    @property
+    def action_high(self) -> np.ndarray:
+        return self._high.copy()
+
+    def modules(self) -> tuple[torch.nn.Module, ObsNormalizer | None] | object:
+        """What ``act`` runs: ``(policy net, normaliser)`` for the on-policy Gaussian, else the
+        rebuilt algorithm (whose policy and normaliser its own attributes name)."""
+        return (self._net, self._norm) if self.kind == "gaussian" else self._algo
+
     def seed(self, seed: int) -> None:
         """Seed the sampling noise of stochastic ``act`` calls."""
         self._gen.manual_seed(int(seed))
