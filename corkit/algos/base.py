@@ -125,10 +125,13 @@ class OnPolicyAlgorithm:
         with torch.no_grad():
             first_loss = float(0.5 * ((net(obs) - y) ** 2).mean())
         for _ in range(c.value_epochs if epochs is None else epochs):
-            order = torch.randperm(n) if mb < n else torch.arange(n)
-            for start in range(0, n, mb):
-                idx = order[start:start + mb]
-                loss = 0.5 * ((net(obs[idx]) - y[idx]) ** 2).mean()
+            if mb >= n:  # full batch: the batch itself (indexing it by arange(n) copied it every epoch)
+                batches = [(obs, y)]
+            else:
+                order = torch.randperm(n)
+                batches = [(obs[idx], y[idx]) for idx in (order[s:s + mb] for s in range(0, n, mb))]
+            for x_b, y_b in batches:
+                loss = 0.5 * ((net(x_b) - y_b) ** 2).mean()
                 opt.zero_grad()
                 loss.backward()
                 if c.max_grad_norm > 0:
