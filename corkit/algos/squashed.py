@@ -250,9 +250,12 @@ class SquashedTrustRegion:
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        """Evaluation actions in [−1, 1] for (obs_dim,) or (N, obs_dim); deterministic: tanh(mean)."""
+        """Evaluation actions in [−1, 1] for (obs_dim,) or (N, obs_dim); deterministic: tanh(mean).
+
+        Stochastic samples use torch's global generator, so evaluating between updates leaves
+        the training draws (and a resumed run) unchanged."""
         x, single = self._obs(obs)
-        u = self.policy(x)[0] if deterministic else self.policy.behaviour(x, self.generator)["u"]
+        u = self.policy(x)[0] if deterministic else self.policy.behaviour(x)["u"]
         a = torch.tanh(u).numpy().astype(np.float32)
         return a[0] if single else a
 

@@ -7,8 +7,13 @@ fixed point. Like the Lagrangian methods (``test_algos_learning.py``), SDAC reac
 constrained optimum (reward −0.5, cost d = 0.25 per step) as an average of its iterates: the
 closed-form step swings the policy between recovery and the reward step around the
 constraint. The test checks the time-averaged reward and cost of the collected data over
-the second half of training (a random policy costs 0.5, the unconstrained optimum 1.0).
-Runs ≈ 2–3 minutes on two cores:  pytest -m expensive tests/unit/test_algos_sdac_learning.py
+the second half of training (a random policy costs 0.5, the unconstrained optimum 1.0). A
+short replay (5 updates' worth) keeps the batch's states close to the current policy's, so
+the constraint is judged where the policy now goes; with 12 updates' worth the average cost
+overshot (0.30 and 0.33 for two seeds). Measured with this setting: seeds 0/1/2 gave cost 0.226 /
+0.265 / 0.324 and reward −0.548 / −0.471 / −0.353 (seed 2 at the edge of the
+tolerances).
+Runs ≈ 2 minutes of CPU (4–5 on a busy two-core machine):  pytest -m expensive tests/unit/test_algos_sdac_learning.py
 """
 
 import numpy as np
@@ -23,7 +28,7 @@ from test_algos_sdac import ToyCollector
 def test_sdac_reaches_the_safe_optimum_of_the_toy_cmdp():
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    config = SDACConfig(n_steps=400, batch_size=2000, replay_size=20_000, warmup_steps=2000, hidden_sizes=(64, 64),
+    config = SDACConfig(n_steps=400, batch_size=2000, replay_size=8000, warmup_steps=2000, hidden_sizes=(64, 64),
                         n_quantiles=10, n_target_quantiles=20, max_kl=0.002, gamma=0.95, cost_limit=0.25)
     algo, collector = SDAC(2, 1, config), ToyCollector(num_envs=4, seed=0)
     history = []
