@@ -30,11 +30,24 @@ from typing import IO, Any, Iterator
 from corkit.errors import CorkitError
 
 
+def _fsync(fd: int) -> None:
+    """``os.fsync`` of every file corkit writes: where a full disk or a failing device shows
+    up at the latest (the fault tests replace this function to simulate ENOSPC)."""
+    os.fsync(fd)
+
+
+def _named(exc: OSError, path: Path) -> OSError:
+    """``exc`` naming ``path`` when it names no file (an fsync or write error names none)."""
+    if exc.filename is not None or not exc.errno:
+        return exc
+    return OSError(exc.errno, exc.strerror or os.strerror(exc.errno), str(path))  # keeps the subclass
+
+
 def fsync_dir(path: str | os.PathLike) -> None:
     """Make a directory's entries (new names, renames) durable."""
     fd = os.open(os.fspath(path), os.O_RDONLY)
     try:
-        os.fsync(fd)
+        _fsync(fd)
     finally:
         os.close(fd)
 
@@ -59,8 +72,10 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
+            _fsync(fh.fileno())
         replace(tmp, path)
+    except OSError as exc:  # a full disk, a read-only place: the error names the target
+        raise _named(exc, path) from None
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -74,7 +89,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb", **kwargs: Any) -> Ite
         with open(tmp, mode, **kwargs) as fh:
             yield fh
             fh.flush()
-            os.fsync(fh.fileno())
+            _fsync(fh.fileno())
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -97,18 +112,25 @@ def write_new(path: str | os.PathLike, data: bytes) -> None:
 
     No rename: the directory itself is renamed into place later with :func:`replace`.
     """
-    with open(path, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
+    try:
+        with open(path, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            _fsync(fh.fileno())
+    except OSError as exc:
+        raise _named(exc, Path(path)) from None
 
 
 def fsync_tree(root: str | os.PathLike) -> None:
     """fsync every file and directory under ``root`` (before renaming the tree into place)."""
     for directory, _, files in os.walk(root):
         for name in files:
-            with open(os.path.join(directory, name), "rb") as fh:
-                os.fsync(fh.fileno())
+            path = os.path.join(directory, name)
+            try:
+                with open(path, "rb") as fh:
+                    _fsync(fh.fileno())
+            except OSError as exc:
+                raise _named(exc, Path(path)) from None
         fsync_dir(directory)
 
 

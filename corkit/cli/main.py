@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import os
 from typing import Annotated
 
 import typer
@@ -22,15 +24,72 @@ from corkit.cli.common import err_console
 from corkit.errors import CorkitError
 
 
+# An OSError with one of these errnos is the machine's state, not a bug: a full disk or quota,
+# a read-only or unwritable place. Every other OSError keeps its traceback.
+USER_ERRNOS = {
+    errno.ENOSPC: "free some space or choose another location",
+    errno.EDQUOT: "free some space or choose another location",
+    errno.EFBIG: "choose another location",
+    errno.EROFS: "choose a writable location",
+    errno.EACCES: "check the permissions or choose another location",
+    errno.EPERM: "check the permissions or choose another location",
+}
+
+
+def os_error_line(exc: OSError) -> str | None:
+    """The one line for an OSError a user can fix (see :data:`USER_ERRNOS`), else None."""
+    advice = USER_ERRNOS.get(exc.errno)
+    if advice is None:
+        return None
+    what = exc.strerror or os.strerror(exc.errno)
+    where = f"{exc.filename}: " if exc.filename is not None else ""
+    # corkit writes through corkit.fsio (temporary file, then rename): what was saved is intact
+    return f"{where}{what} ({errno.errorcode[exc.errno]}); files saved earlier are unchanged; {advice}"
+
+
+def _print_error(message: str) -> None:
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+
+
 class CorkitGroup(TyperGroup):
-    """Turns a :class:`CorkitError` raised anywhere below into one red line and its exit code."""
+    """Turns a :class:`CorkitError` raised anywhere below — or an OSError of a full disk or an
+    unwritable place — into one red line and exit code 2. Flags show no ``<bool>`` type."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        _hide_flag_types(self)
 
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
         except CorkitError as exc:
-            err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+            _print_error(str(exc))
             raise typer.Exit(exc.exit_code) from None
+        except OSError as exc:
+            line = os_error_line(exc)
+            if line is None:
+                raise
+            _print_error(line)
+            raise typer.Exit(CorkitError.exit_code) from None
+
+
+def _hide_flag_types(command) -> None:
+    """Typer's rich help prints a type for every option, ``--cor <bool>`` and ``--help <bool>``
+    included, as if flags took a value; an empty metavar leaves the type column blank."""
+    for param in command.params:
+        if getattr(param, "is_flag", False):  # typer vendors its own click: no isinstance
+            param.metavar = ""
+    get_help_option = command.get_help_option
+
+    def help_option(ctx):
+        option = get_help_option(ctx)
+        if option is not None:
+            option.metavar = ""
+        return option
+
+    command.get_help_option = help_option
+    for sub in getattr(command, "commands", {}).values():
+        _hide_flag_types(sub)
 
 
 app = typer.Typer(

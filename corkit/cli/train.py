@@ -32,10 +32,11 @@ def train_command(
     num_envs: Annotated[int, typer.Option("--num-envs", help="Envs stepped together.")] = 1,
     cor: Annotated[bool, typer.Option("--cor", help="Shape reward and cost with the constraint reward CoR.")] = False,
     store: Annotated[Optional[str], typer.Option("--store", help="Expert state store for --cor (stores/NAME).")] = None,
+    allow_other_task_store: Annotated[bool, typer.Option("--allow-other-task-store", help="Accept a --store built from demonstrations of another task with the same observation size.")] = False,
     cor_mode: Annotated[str, typer.Option("--cor-mode", help="both (RewCostCoR), reward (RewCoR) or cost (CostCoR).")] = "both",
     lambda_r: Annotated[float, typer.Option("--lambda-r", help="r' = r + λr·CoR.")] = 0.1,
     lambda_c: Annotated[float, typer.Option("--lambda-c", help="c' = c + λc·CoR.")] = 0.01,
-    bc_dataset: Annotated[Optional[str], typer.Option("--bc-dataset", help="Demonstrations NAME@V: add w·E_D[log π(a|s)] to the policy objective (sdac, offtrc, bc-sac).")] = None,
+    bc_dataset: Annotated[Optional[str], typer.Option("--bc-dataset", help="Demonstrations NAME@V: add w·E_D\\[log π(a|s)] to the policy objective (sdac, offtrc, bc-sac).")] = None,
     bc_weight: Annotated[float, typer.Option("--bc-weight", help="w of the log-likelihood term.")] = 0.1,
     datasets_root: Annotated[Optional[str], typer.Option("--datasets-root", help="Where --bc-dataset is looked up (default $CORKIT_DATASETS or ./datasets).")] = None,
     resume: Annotated[Optional[str], typer.Option("--resume", help="Continue run directory RUN from its newest checkpoint.")] = None,
@@ -58,31 +59,41 @@ def train_command(
             raise CorkitError(f"missing {', '.join(missing)} (or continue a run with --resume RUN)")
         if store is not None and not cor:
             raise CorkitError("--store is only used with --cor; add --cor to shape with CoR")
+        if allow_other_task_store and not cor:
+            raise CorkitError("--allow-other-task-store is only used with --cor --store")
         config = TrainConfig(
             algo=algo, env_id=env, steps=steps, seed=seed, out=out or f"runs/{algo}-{env}-s{seed}",
             num_envs=num_envs, cost_limit=cost_limit, risk=risk, checkpoint_every=checkpoint_every,
             tensorboard=tensorboard, torch_threads=threads, algo_overrides=parse_overrides(overrides),
-            cor=CorConfig(enabled=cor, store=store, mode=cor_mode, lambda_r=lambda_r, lambda_c=lambda_c),
+            cor=CorConfig(enabled=cor, store=store, mode=cor_mode, lambda_r=lambda_r, lambda_c=lambda_c,
+                          allow_other_task=allow_other_task_store),
             bc=BCConfig(dataset=bc_dataset, weight=bc_weight, root=datasets_root))
-    elif algo or env or cor or overrides or bc_dataset:
+    elif algo or env or cor or overrides or bc_dataset or allow_other_task_store:
         raise CorkitError("--resume continues a run with its recorded config.toml; drop --algo/--env/--cor/--set "
                           "(only --steps may change)")
 
     last: dict = {}
-    with progress(transient=json_out) as bar:
-        task = None
+    bar = progress(transient=json_out)
+    task = None
 
-        def on_iteration(row: dict) -> None:
-            nonlocal task
-            if task is None:
-                task = bar.add_task("train", total=row["iterations"], completed=row["iteration"] - 1, status="")
-            bar.update(task, completed=row["iteration"], status=_status(row))
-            last.update(row)
+    def on_iteration(row: dict) -> None:
+        # the bar starts with the first finished iteration: every check passed by then, so an
+        # error before it stays one line (a started bar would leave a blank line above it)
+        nonlocal task
+        if task is None:
+            bar.start()
+            task = bar.add_task("train", total=row["iterations"], completed=row["iteration"] - 1, status="")
+        bar.update(task, completed=row["iteration"], status=_status(row))
+        last.update(row)
 
+    try:
         if resume is None:
             run_dir = train(config, callback=on_iteration)
         else:
             run_dir = resume_run(resume, steps=steps, callback=on_iteration)
+    finally:
+        if task is not None:
+            bar.stop()
     if json_out:
         print_json({"run": str(run_dir), **last})
         return

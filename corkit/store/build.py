@@ -224,7 +224,7 @@ def _stream_source(set_name: str, plan: _Plan, ws: _NpyWriter, wa: _NpyWriter,
                 if e in seen:
                     raise CorkitError(f"dataset {src.ref}: frames of episode {e} are not "
                                       f"contiguous; the store needs episode-ordered frames")
-                seen[e] = [ws.written, 0]
+                seen[e] = [ws.written + int(lo), 0]  # its first row in the set matrix
                 current = e
             seen[e][1] += int(hi - lo)
             if seen[e][1] > lengths[e]:

@@ -5,7 +5,8 @@ run directory's ``config.toml`` (written once at the start; everything needed to
 
     [run]   algo, env, seed, steps, num_envs, cost_limit, checkpoint_every, keep_checkpoints, …
     [algo]  every hyperparameter of the algorithm's Config dataclass, resolved
-    [cor]   enabled, store, content_hash, mode, lambda_r, lambda_c
+    [cor]   enabled, store, content_hash, mode, lambda_r, lambda_c (allow_other_task_store
+            when ``--allow-other-task-store`` was given)
     [env]   constructor overrides of the task (usually empty)
 
 ``TrainConfig.from_toml`` reads it back, so ``corkit train --resume`` (and a rerun) use
@@ -35,6 +36,8 @@ class CorConfig:
     lambda_r: float = 0.1
     lambda_c: float = 0.01
     content_hash: str | None = None  # filled in when the run starts
+    # a store built on another task (same observation size) is refused unless this is set
+    allow_other_task: bool = False
 
 
 @dataclass
@@ -117,7 +120,8 @@ class TrainConfig:
                        cor=CorConfig(enabled=bool(cor.get("enabled", False)), store=cor.get("store"),
                                      mode=cor.get("mode", "both"), lambda_r=float(cor.get("lambda_r", 0.1)),
                                      lambda_c=float(cor.get("lambda_c", 0.01)),
-                                     content_hash=cor.get("content_hash")),
+                                     content_hash=cor.get("content_hash"),
+                                     allow_other_task=bool(cor.get("allow_other_task_store", False))),
                        bc=BCConfig(dataset=bc.get("dataset"), weight=float(bc.get("weight", 0.1)),
                                    root=bc.get("root"), content_hash=bc.get("content_hash")))
         except FileNotFoundError:
@@ -184,7 +188,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
 
 def check_range(key: str, value: Any) -> None:
     if key in ("hidden_sizes",):
-        if not value or any(not isinstance(h, int) or h < 1 for h in value):
+        if not value or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in value):
             raise CorkitError(f"--set {key} must be a list of positive integers, e.g. [64, 64]; got {list(value)}")
         return
     if key not in RANGES or isinstance(value, bool):
@@ -269,7 +273,9 @@ def run_toml(config: TrainConfig, resolved_algo: Any, version: str) -> str:
         "algo": algo_table,
         "cor": {"enabled": config.cor.enabled, "store": config.cor.store, "content_hash": config.cor.content_hash,
                 "mode": config.cor.mode, "lambda_r": float(config.cor.lambda_r),
-                "lambda_c": float(config.cor.lambda_c)},
+                "lambda_c": float(config.cor.lambda_c),
+                # recorded only when set: a resume keeps the override, other runs stay as they were
+                "allow_other_task_store": True if config.cor.allow_other_task else None},
         "bc": {"dataset": config.bc.dataset, "weight": float(config.bc.weight), "root": config.bc.root,
                "content_hash": config.bc.content_hash},
         "env": dict(config.env_overrides),

@@ -115,6 +115,10 @@ def _run(config: TrainConfig, state: dict | None, callback: Callback | None) -> 
         torch.set_num_threads(int(config.torch_threads))
     seed_everything(int(config.seed))
     trainer = state["trainer"] if state else {}
+    # A new run that stops before its first checkpoint (bad input found on the first rollout, an
+    # error, Ctrl-C) can neither be resumed nor rerun into the same --out: what it created goes.
+    created = None if state else _Created(Path(config.out))
+    run = None
     collector = Collector(config.env_id, config.num_envs, int(config.seed), config.env_overrides,
                           episode_counters=trainer.get("episode_counters"))
     try:
@@ -132,9 +136,44 @@ def _run(config: TrainConfig, state: dict | None, callback: Callback | None) -> 
                     callback({**row, "iterations": run.iterations})
         finally:
             metrics.close()
+    except BaseException:
+        if created is not None and (run is None or run.last_ckpt is None):
+            created.remove()
+        raise
     finally:
         collector.close()
     return run.run_dir
+
+
+class _Created:
+    """What a new run directory held before the run (None: it did not exist), so that a run
+    that fails before its first checkpoint can remove exactly what it added."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.run_dir = run_dir
+        self.before = {p.name for p in run_dir.iterdir()} if run_dir.is_dir() else None
+        self.new_parents = []  # folders above run_dir that mkdir(parents=True) will create
+        parent = run_dir.parent
+        while not parent.exists() and parent != parent.parent:
+            self.new_parents.append(parent)
+            parent = parent.parent
+
+    def remove(self) -> None:
+        import shutil
+
+        if not self.run_dir.is_dir():
+            return
+        if self.before is None:
+            shutil.rmtree(self.run_dir, ignore_errors=True)
+        else:
+            for p in self.run_dir.iterdir():
+                if p.name not in self.before:
+                    shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+        for parent in self.new_parents:  # innermost first; only while they are empty
+            try:
+                parent.rmdir()
+            except OSError:
+                break
 
 
 def _start(config: TrainConfig, acfg, collector: Collector, state: dict | None) -> _Run:
@@ -142,7 +181,8 @@ def _start(config: TrainConfig, acfg, collector: Collector, state: dict | None) 
     if config.cor.enabled:
         collector.shaper, store = open_shaper(
             config.cor.store, collector.obs_dim, config.env_id, config.cor.mode, config.cor.lambda_r,
-            config.cor.lambda_c, expected_hash=config.cor.content_hash if state else None)
+            config.cor.lambda_c, expected_hash=config.cor.content_hash if state else None,
+            allow_other_task=config.cor.allow_other_task)
         config.cor.content_hash = store.content_hash
     algo = algos.get(config.algo)(collector.obs_dim, collector.act_dim, acfg)
     if config.bc.dataset is not None:

@@ -64,14 +64,27 @@ class CorShaper:
 
 
 def open_shaper(store_path: str | None, obs_dim: int, env_id: str, mode: str, lambda_r: float,
-                lambda_c: float, expected_hash: str | None = None) -> tuple[CorShaper, Any]:
-    """Open and validate the store for training on ``env_id``; returns (shaper, store)."""
+                lambda_c: float, expected_hash: str | None = None,
+                allow_other_task: bool = False) -> tuple[CorShaper, Any]:
+    """Open and validate the store for training on ``env_id``; returns (shaper, store).
+
+    Checked before a run writes anything: the store is fitted, its states have the task's
+    dimension, and it was built from demonstrations of ``env_id`` (a store of another task
+    with the same observation size only with ``allow_other_task``, ``--allow-other-task-store``).
+    """
     if not store_path:
         raise CorkitError("--cor needs a store: pass --store stores/NAME (build one with `corkit store build`)")
     store = open_store(store_path)
     if int(store.dim) != int(obs_dim):
         raise CorkitError(f"store '{store_path}' holds {store.dim}-dim states but task '{env_id}' has "
                           f"{obs_dim}-dim observations; build the store from demonstrations of '{env_id}'")
+    store_env = getattr(store, "env_id", None)
+    if store_env and store_env != env_id and not allow_other_task:
+        raise CorkitError(f"store '{store_path}' was built from demonstrations of '{store_env}', not "
+                          f"'{env_id}'; build a store from '{env_id}' demonstrations, or pass "
+                          f"--allow-other-task-store to shape with it anyway")
+    if not getattr(store, "fitted", True):
+        raise CorkitError(f"store '{store_path}' has no CoR statistics yet; run `corkit fit --store {store_path}`")
     if expected_hash is not None and store.content_hash != expected_hash:
         raise CorkitError(f"store '{store_path}' changed since the run started (content hash "
                           f"{store.content_hash[:12]}… ≠ {expected_hash[:12]}…); resume with the original "
