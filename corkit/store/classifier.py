@@ -8,10 +8,11 @@ a logit; ``hidden = ()`` is logistic regression, ``(64, 64)`` (the default) an M
 Training. Reward-set states are labelled 1, safe-set states 0; each *set* carries half of the
 loss (weights 1/(2 n_A) and 1/(2 n_B)), so the fitted probability assumes equal priors — CoR =
 0.5 means "as likely either expert", as in the paper's formula. AdamW (lr 1e-3, weight decay
-1e-4; logistic regression: lr 1e-2 from zero weights, a convex problem), minibatches of 1024, ``epochs`` passes (more for a small store: at least 500 batches) over
-at most 100 000 training states per set (a regular stride beyond). Seeded: initialisation and batch order come from ``seed``. Training
-runs on one torch thread (restored afterwards): a net this small gains nothing from more, and on
-a shared 2-CPU machine two threads measured 10× slower than one.
+1e-4; logistic regression: lr 1e-2 from zero weights, a convex problem), minibatches of 1024,
+``epochs`` passes (more for a small store: at least 500 batches) over at most 100 000 training
+states per set (a regular stride beyond). Seeded: initialisation and batch order come from
+``seed``. Training runs on one torch thread (restored afterwards): a net this small gains
+nothing from more, and on a shared 2-CPU machine two threads measured 10× slower than one.
 
 Calibration (Platt scaling). A network's logit is not a calibrated log-odds; on states held out
 from training (whole episodes, seeded) a and b are fitted by Newton's method to minimise the

@@ -8,8 +8,8 @@ the two expert sets on held-out episodes.
    approximate index, measures its recall@K against an exact one on the other set's states);
    ``classifier`` trains and calibrates a small network (:mod:`.kernels`).
 3. Separation (:mod:`.separation`). Each set's episodes are split, seeded, into fit / held-out
-   parts; the kernel (every kernel with ``compare``) is fitted again on the fit parts only and
-   evaluated on up to ``holdout_sample`` held-out states per set: quantiles q05 … q95, the
+   parts; the kernel (every kernel with ``compare``) is fitted again on the fit parts only (kNN
+   with an exact index) and evaluated on up to ``holdout_sample`` held-out states per set: quantiles q05 … q95, the
    held-out ROC-AUC, the spread q95 − q05 and the per-step shaping range λr·spread, λc·spread.
    The "do not separate" warning comes from the AUC and the spread (:data:`MIN_AUC`,
    :data:`MIN_SPREAD`).
@@ -221,8 +221,12 @@ def held_out_separation(cfg: FitConfig, st: Store, alpha: float,
     out = []
     for name in names:
         spec = cfg.spec(name)
-        if name == "knn":  # K can exceed the smaller fit part (e.g. K = set size)
-            spec = KernelSpec(**{**asdict(spec), "k": min(spec.k, *(len(fit_data[s]) for s in layout.SETS))})
+        if name == "knn":
+            # exact search: the check is about the kernel (an approximate index's own error is
+            # its recall, measured on the real index), and a flat index costs nothing to build;
+            # K can exceed the smaller fit part (e.g. K = set size)
+            spec = KernelSpec(**{**asdict(spec), "index": "flat",
+                                 "k": min(spec.k, *(len(fit_data[s]) for s in layout.SETS))})
         fitted = fit_kernel(spec, fit_stats, fit_data, fit_ranges)
         cor = {}
         for s in layout.SETS:

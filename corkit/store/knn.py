@@ -21,8 +21,9 @@ faiss returns *which* states are nearest; their squared distances are then recom
 store's own matrix (a gather of K rows per state; differences of the raw float32 states, so no
 cancellation, then scaled and summed), so Δ is exact to float32 rounding for the neighbours
 found: the flat index gives the exact kNN value, an approximate one errs only where it misses a
-neighbour (a row for which it finds fewer than K is searched exactly). Its recall@K (the share of the exact K neighbours it finds) is measured by ``fit``
-against a flat index on the same vectors and recorded.
+neighbour (a row for which it finds fewer than K is searched exactly). Its recall@K (the share
+of the exact K neighbours it finds) is measured by ``fit`` against a flat index on the same
+vectors, with the other set's states as queries (never in the index, as an agent's are not).
 
 Files. ``fit`` serialises each index (the bytes of ``faiss.write_index``), hashes them and writes
 them atomically (:mod:`corkit.fsio`: temporary file, fsync, rename) as
@@ -180,7 +181,7 @@ class KnnKernel(BatchKernel):
         self.indexes, self.matrices, self.space = indexes, matrices, space
         self.k, self.alpha = int(k), float(alpha)
         self.threads = int(threads) if threads else default_threads()
-        # rows per chunk: keep the gathered neighbours (rows·K·dim float64) near 32 MiB
+        # rows per chunk: keep the gathered neighbours (rows·K·dim float32) near 16 MiB
         self.chunk_rows = max(1, min(4096, (1 << 22) // max(1, self.k * self.dim)))
 
     def deltas(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -205,7 +206,8 @@ class KnnKernel(BatchKernel):
         X = self.matrices[set_name]
         d2 = np.empty(X.shape[0])
         for lo in range(0, X.shape[0], 65536):
-            d2[lo:lo + 65536] = (((np.asarray(X[lo:lo + 65536], np.float64) - s) * self.space.scale) ** 2).sum(1)
+            dev = (np.asarray(X[lo:lo + 65536], np.float64) - s) * self.space.scale
+            d2[lo:lo + 65536] = (dev * dev).sum(axis=1)
         return np.argpartition(d2, self.k - 1)[:self.k] if self.k < len(d2) else np.arange(len(d2))
 
     def _numpy_chunk(self, x: np.ndarray) -> np.ndarray:

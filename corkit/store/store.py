@@ -158,7 +158,7 @@ class Store:
     def __repr__(self) -> str:
         return (f"Store({str(self.path)!r}, env={self.env_id!r}, dim={self.dim}, "
                 f"reward={len(self.reward_states)}, safe={len(self.safe_states)}, "
-                f"fitted={self.fitted})")
+                f"fitted={self.fitted}, kernel={self.kernel_name!r})")
 
 
 def _check_hash(root: Path, name: str, expected: str, found: str) -> None:
