@@ -39,6 +39,9 @@ holds ``replay_size // num_envs`` transitions per env.
 log π(a|s) = log N(u; μ, σ) − Σ log(1 − tanh²u)); SAC differentiates through the sample
 ã = tanh(μ + σ·ε) (the reparameterisation trick). Its noise comes from the algorithm's own
 ``torch.Generator`` so that a run and a resumed run draw the same samples.
+
+:class:`SACCore` bundles these for one algorithm (a component, not a base class): SAC-Lag and
+WCSAC each hold one and add their own cost critic, multiplier and ``update``.
 """
 
 from __future__ import annotations
@@ -54,13 +57,7 @@ from torch import nn
 from corkit.algos.buffers import Rollout
 from corkit.algos.nets import mlp
 from corkit.algos.replay import SegmentReplay
-from corkit.algos.squashed import TanhGaussianPolicy
-from corkit.errors import CorkitError
-
-def require(ok: bool, message: str) -> None:
-    """Config validation: a one-line CorkitError when ``ok`` is false."""
-    if not ok:
-        raise CorkitError(message)
+from corkit.algos.squashed import TanhGaussianPolicy, require  # require: a one-line CorkitError unless ok
 
 
 def check_hidden_sizes(hidden: Sequence[int]) -> tuple[int, ...]:
@@ -98,12 +95,9 @@ def soft_bellman_target(rewards: torch.Tensor, terminated: torch.Tensor, next_q:
 
 @torch.no_grad()
 def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """θ̄ ← (1 − τ)·θ̄ + τ·θ for every parameter and floating buffer, in place."""
+    """θ̄ ← (1 − τ)·θ̄ + τ·θ for every parameter, in place (buffers are constants: kept)."""
     for t, s in zip(target.parameters(), source.parameters()):
         t.mul_(1.0 - tau).add_(s, alpha=tau)
-    for t, s in zip(target.buffers(), source.buffers()):
-        if t.is_floating_point():
-            t.mul_(1.0 - tau).add_(s, alpha=tau)
 
 
 def frozen_copy(net: nn.Module) -> nn.Module:

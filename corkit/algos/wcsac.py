@@ -91,7 +91,8 @@ def cvar(quantiles: torch.Tensor, widths: torch.Tensor) -> torch.Tensor:
 
 def quantile_huber_loss(pred: torch.Tensor, target: torch.Tensor, taus: torch.Tensor, target_widths: torch.Tensor,
                         kappa: float = 1.0) -> torch.Tensor:
-    """mean_{b,i} Σ_j w′_j·|τ_i − 1[y_j < Z_i]|·Huber_κ(y_j − Z_i); pred/taus (B, n), target/widths (B, m)."""
+    """mean_{b,i} Σ_j w′_j·|τ_i − 1[y_j < Z_i]|·Huber_κ(y_j − Z_i);
+    pred/taus shaped (B, n), target/widths (B, m)."""
     delta = target.unsqueeze(1) - pred.unsqueeze(2)  # (B, n, m): y_j − Z_i
     abs_delta = delta.abs()
     huber = torch.where(abs_delta <= kappa, 0.5 * delta**2, kappa * (abs_delta - 0.5 * kappa))
