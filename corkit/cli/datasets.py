@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from corkit.cli.common import console, print_json, table
+from corkit.cli.common import console, print_json, styled, table
 from corkit.datasets import summary
 from corkit.datasets.catalog import open_catalog
 from corkit.errors import CorkitError
@@ -28,21 +28,31 @@ def list_datasets(
     root: Annotated[Optional[Path], typer.Option("--root", help=ROOT_HELP)] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
-    """Every version of every dataset: episodes, frames, expert kinds, env."""
-    rows = summary.catalog_rows(open_catalog(root))
+    """Every version of every dataset: episodes, frames, expert kinds, env (files re-hashed)."""
+    catalog = open_catalog(root)
+    rows = summary.catalog_rows(catalog)
     if json_out:
         print_json(rows)
         return
     if not rows:
-        console.print(f"no datasets in {open_catalog(root).root}; record one with "
+        console.print(f"no datasets in {catalog.root}; record one with "
                       "`corkit collect --expert reward --env ID -n 10 --dataset NAME --controller greedy` "
                       "(or pass --root / set CORKIT_DATASETS)", highlight=False)
+        for found in summary.other_roots(catalog.root):
+            console.print(f"datasets found in {found}: `corkit datasets list --root {found}`",
+                          highlight=False)
         return
     cols = ["dataset", "episodes", "frames", "experts", "env", "obs dim", "created"]
-    console.print(table(f"datasets in {open_catalog(root).root}", cols,
+    damaged = styled("[bold red]damaged[/]")
+    console.print(table(f"datasets in {catalog.root}", cols,
                         [(r["ref"], r["episodes"], r["frames"],
                           ", ".join(f"{_short(k)} {n}" for k, n in r["expert_counts"].items()), r["env_id"],
-                          r["obs_dim"], r["created"][:10]) for r in rows]))
+                          r["obs_dim"], r["created"][:10]) if r["ok"] else
+                         (r["ref"], "—", "—", damaged, "—", "—", "—") for r in rows]))
+    for r in rows:
+        if not r["ok"]:
+            console.print(f"damaged: {r['problem']}", style="red", highlight=False,
+                          soft_wrap=True)
 
 
 @app.command("show")
@@ -51,7 +61,7 @@ def show(
     root: Annotated[Optional[Path], typer.Option("--root", help=ROOT_HELP)] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
 ) -> None:
-    """Per-expert-kind statistics of return, cost, violations and success."""
+    """Per-expert-kind return, cost, CV (violations per episode) and success; files re-hashed."""
     ds = open_catalog(root).load(ref)
     info = summary.describe(ds)
     if json_out:
@@ -59,12 +69,14 @@ def show(
         return
     head = [(k, info[k]) for k in ("ref", "env_id", "obs_dim", "act_dim", "fps", "episodes",
                                    "frames", "content_hash", "path")]
+    head.append(("integrity", f"{info['verified_files']} files match their sha256"))
     console.print(table(ds.ref, ["field", "value"], head))
-    cols = ["expert", "episodes", "frames", "return", "cost", "violations", "success"]
+    cols = ["expert", "episodes", "frames", "return", "cost", "CV", "success"]
     rows = [(_short(k), s["episodes"], s["frames"], _mean_std(s["return_mean"], s["return_std"]),
              _mean_std(s["cost_mean"], s["cost_std"]), s["violations_mean"], s["success_rate"])
             for k, s in info["experts"].items()]
-    console.print(table("per expert kind (mean ± sample std over episodes)", cols, rows))
+    console.print(table("per expert kind (mean ± sample std over episodes; CV = violating steps "
+                        "per episode)", cols, rows))
 
 
 def _mean_std(mean: float, std: float | None) -> str:
@@ -80,7 +92,12 @@ def validate(
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
     """Re-hash every file and check the LeRobot schema; names the first broken file."""
-    report = open_catalog(root).load(ref).validate()
+    from corkit.datasets.refs import format_ref
+    from corkit.datasets.validate import validate_version
+
+    catalog = open_catalog(root)
+    name, version = catalog.resolve(ref)  # the files only: a damaged version is still validated
+    report = validate_version(catalog.path(name, version), ref=format_ref(name, version))
     if json_out:
         print_json(report)
         return

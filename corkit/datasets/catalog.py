@@ -127,6 +127,8 @@ class Catalog:
             return []
         try:
             return recover_orphans(self.root / name)
+        except CorkitError:  # e.g. a damaged latest version: the journal waits, the listing says why
+            return []
         finally:
             lock.release()
 

@@ -64,13 +64,23 @@ class NameLock:
         self._fd: int | None = None
 
     def try_acquire(self) -> bool:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+        while True:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                return False
+            # the holder may have removed the lock file (an aborted first write) between our
+            # open and our flock: a lock on a removed file locks nothing; take the new one
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
             os.close(fd)
-            return False
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         self._fd = fd
@@ -108,13 +118,17 @@ def version_path(directory: Path, version: int) -> Path:
 
 
 def committed_versions(directory: Path) -> list[int]:
-    """The complete versions in the name folder ``directory`` (no recovery, no lock)."""
+    """The committed versions in the name folder ``directory`` (no recovery, no lock).
+
+    A version is committed by renaming its finished folder into place, so a ``vK`` folder with
+    its info or its manifest is a version — a damaged one if the other is gone: it is listed
+    (and reported as damaged by the readers), never silently skipped or numbered over."""
     if not directory.is_dir():
         return []
     out = []
     for p in directory.iterdir():
         m = VERSION_DIR.match(p.name)
-        if m and (p / "meta" / "info.json").is_file():
+        if m and ((p / "meta" / "info.json").is_file() or (p / "meta" / "corkit.json").is_file()):
             out.append(int(m.group(1)))
     return sorted(out)
 

@@ -26,7 +26,10 @@ from corkit.errors import CorkitError
 
 def validate_version(path: Path, *, ref: str) -> dict[str, Any]:
     """Return a summary when the version is sound; raise one-line CorkitError otherwise."""
-    problems = _check(Path(path))
+    try:
+        problems = _check(Path(path))
+    except CorkitError as exc:  # the manifest itself is missing or corrupt
+        raise CorkitError(f"{ref} is invalid: {exc}") from None
     if problems:
         more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
         raise CorkitError(f"{ref} is invalid: {problems[0]}{more}")

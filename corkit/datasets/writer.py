@@ -28,7 +28,7 @@ import pyarrow.parquet as pq
 from corkit import __version__, fsio
 from corkit.datasets import lerobot as fmt
 from corkit.datasets.manifest import content_hash, read_manifest
-from corkit.datasets.refs import (JOURNAL_PREFIX, TMP_PREFIX, NameLock, committed_versions,
+from corkit.datasets.refs import (JOURNAL_PREFIX, LOCK_FILE, TMP_PREFIX, NameLock, committed_versions,
                                   format_ref, remove_stale_temporaries, version_path)
 from corkit.errors import CorkitError
 from corkit.hashing import sha256_file
@@ -53,8 +53,9 @@ class DatasetWriter:
             self.base_version = base[-1] if base else None
             self.base_episodes = self.base_frames = 0
             if self.base_version is not None:
-                info = json.loads((version_path(self.directory, self.base_version) / fmt.INFO_PATH).read_text())
-                self._check_base(info)
+                info = self._base_info(fresh)
+                if info is not None:
+                    self._check_base(info)
                 if fresh:  # the next version holds only the new episodes (a pipeline's rerun)
                     self.base_version = None
                 else:
@@ -68,12 +69,31 @@ class DatasetWriter:
             fsio.write_json(self.journal / "journal.json", spec, indent=4, ensure_ascii=False)
             fsio.fsync_dir(self.directory)  # the journal folder itself survives a power cut
         except BaseException:
-            self.lock.release()
+            self._release(remove_if_unused=True)
             raise
         self.count = 0
         self.frames = 0
         self.closed = False
         self.version: int | None = None  # set by commit()
+
+    def _base_info(self, fresh: bool) -> dict[str, Any] | None:
+        """info.json of the version the next one extends, after checking every file of it (a
+        new version must not inherit corrupt frames); with ``fresh`` a damaged latest version
+        does not matter (None: nothing to compare with)."""
+        from corkit.datasets.api import Dataset
+
+        ref = format_ref(self.name, self.base_version)
+        try:
+            base = Dataset(version_path(self.directory, self.base_version), name=self.name,
+                           version=self.base_version)
+            if not fresh:
+                base.verify()
+        except CorkitError as exc:
+            if fresh:
+                return None
+            raise CorkitError(f"cannot add to dataset '{self.name}': its latest version {ref} is damaged "
+                              f"({exc}); collect with --fresh or into another --dataset name") from None
+        return base.info
 
     def _check_base(self, info: dict[str, Any]) -> None:
         ref = format_ref(self.name, self.base_version)
@@ -127,13 +147,30 @@ class DatasetWriter:
             self._close()
 
     def abort(self) -> None:
-        """Drop everything staged; nothing is written."""
+        """Drop everything staged; nothing is written (a name that has no version yet leaves
+        no folder behind)."""
         if not self.closed:
             shutil.rmtree(self.journal, ignore_errors=True)
-            self._close()
+            self.closed = True
+            self._release(remove_if_unused=True)
 
     def _close(self) -> None:
         self.closed = True
+        self.lock.release()
+
+    def _release(self, remove_if_unused: bool = False) -> None:
+        """Release the lock; with ``remove_if_unused``, a name folder that holds nothing but
+        its lock file (no version, no journal) is removed first, while the lock is held."""
+        if remove_if_unused and self.lock.held:
+            try:
+                left = {p.name for p in self.directory.iterdir()} - {LOCK_FILE}
+                if not left:
+                    (self.directory / LOCK_FILE).unlink()
+                    self.lock.release()
+                    self.directory.rmdir()
+                    return
+            except OSError:
+                pass
         self.lock.release()
 
     def __enter__(self) -> "DatasetWriter":
@@ -279,16 +316,21 @@ def _read_journal(journal: Path) -> list[tuple[pa.Table, dict[str, Any]]]:
 
 
 def _share_base(directory: Path, base_version: int | None, tmp: Path) -> _Base:
-    """Hard-link (or copy) version K's data files into ``tmp`` and read its metadata."""
+    """Hard-link (or copy) version K's data files into ``tmp`` and read its metadata — every
+    file of K checked against K's manifest first (:class:`corkit.datasets.api.Dataset`)."""
     if base_version is None:
         return _Base()
+    from corkit.datasets.api import Dataset
+
     src = version_path(directory, base_version)
-    info = json.loads((src / fmt.INFO_PATH).read_text())
+    ds = Dataset(src, name=directory.name, version=base_version)
+    ds.verify()
+    info = ds.info
+    rows = [ds._read(p) for p in ds._listed("meta/episodes/")]
     base = _Base(version=base_version, episodes=info["total_episodes"], frames=info["total_frames"],
-                 tasks=list(pd.read_parquet(src / fmt.TASKS_PATH).index),
-                 rows=pq.read_table(sorted((src / "meta" / "episodes").glob("*/*.parquet"))))
+                 tasks=list(ds.tasks), rows=pa.concat_tables(rows) if len(rows) > 1 else rows[0])
     last = (0, -1)
-    for rel, meta in sorted(read_manifest(src)["files"].items()):
+    for rel, meta in sorted(ds.manifest["files"].items()):
         if rel.startswith("data/"):
             base.sharing = _link_or_copy(src / rel, tmp / rel)
             base.files[rel] = {**meta, "shared_from": meta.get("shared_from", f"v{base_version}")}

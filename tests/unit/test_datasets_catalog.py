@@ -133,8 +133,14 @@ def test_validate_names_corrupt_truncated_and_unexpected_files(tmp_path):
     with pytest.raises(CorkitError, match=r"file data/chunk-000/file-000.parquet is truncated"):
         ds.validate()
     # reading a truncated parquet file is one clear line naming the file, not a traceback
-    with pytest.raises(CorkitError, match=r"cannot read data/chunk-000/file-000.parquet of d@v1"):
+    with pytest.raises(CorkitError, match=r"d@v1: file data/chunk-000/file-000.parquet is truncated or "
+                                          r"changed \(size \d+, expected \d+\)"):
         ds.states()
+    # a flipped byte that keeps the size: the frames are refused, never returned wrong
+    data.write_bytes(bytes(raw))
+    with pytest.raises(CorkitError, match=r"d@v1: file data/chunk-000/file-000.parquet is corrupt "
+                                          r"\(its sha256 differs from the manifest\)"):
+        type(ds)(ds.path).states()
     (ds.path / "extra.txt").write_text("x")
     with pytest.raises(CorkitError, match=r"\(and 1 more problem\(s\)\)"):
         ds.validate()

@@ -177,7 +177,7 @@ def test_nan_from_the_env_names_the_episode_and_writes_nothing(tmp_path, registe
     with pytest.raises(CorkitError, match=r"episode 2 of this collect .*observation.state is nan at frame 5"):
         collect(cfg(tmp_path, env_id="toy-nan", episodes=5))
     assert open_catalog(tmp_path).versions("toy") == []
-    assert [p.name for p in (tmp_path / "toy").iterdir()] == [".lock"]
+    assert not (tmp_path / "toy").exists()  # no version: no folder, no lock file left
 
 
 def test_env_with_another_observation_size_cannot_append(tmp_path, register_env):

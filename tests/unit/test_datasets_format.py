@@ -118,7 +118,7 @@ def test_non_finite_values_are_rejected_naming_the_episode(tmp_path, field, bad)
     with pytest.raises(CorkitError, match=r"episode 2 .*(NaN|inf).*nothing written"):
         write(tmp_path, "d", eps, 2, 2)
     assert open_catalog(tmp_path).versions("d") == []
-    assert [p.name for p in (tmp_path / "d").iterdir()] == [".lock"]  # no journal, no temp dir
+    assert not (tmp_path / "d").exists()  # a name without a version leaves no folder, lock included
 
 
 def test_wrong_shapes_are_rejected(tmp_path):
