@@ -34,7 +34,15 @@ def _overview(pipe: pl.Pipeline, results: list[pl.StageResult]):
 
 def _commands(ctx: typer.Context) -> pl.CommandTable:
     """The stages run corkit's own commands: this CLI hands its command tree to the pipeline."""
-    return pl.CommandTable(ctx.find_root().command, pl.CORKIT_OUTPUTS)
+    return pl.CommandTable(ctx.find_root().command, pl.CORKIT_OUTPUTS, factory=command_table)
+
+
+def command_table() -> pl.CommandTable:
+    """corkit's whole command tree as a pipeline command table: how a Ray worker, in its own
+    process, rebuilds the table the driver runs stages with (it travels by this name)."""
+    from corkit.cli.main import app as root
+
+    return pl.CommandTable(root, pl.CORKIT_OUTPUTS, factory=command_table)
 
 
 @app.command("show")
@@ -59,10 +67,18 @@ def run(
     force: Annotated[bool, typer.Option("--force", help="Rerun stages even when their inputs did not change.")] = False,
     scale: ScaleOpt = 1.0,
     overrides: SetOpt = None,
+    executor: Annotated[str, typer.Option("--executor", help="Where stages run: local (here, one at a time) or ray (every ready stage at once, as Ray tasks; needs corkit[ray]).")] = "local",
+    address: Annotated[Optional[str], typer.Option("--address", help="Ray cluster to join (HOST:PORT, ray://HOST:PORT or auto); default $RAY_ADDRESS, a running `ray start`, else a local Ray.")] = None,
+    cpus_per_cell: Annotated[float, typer.Option("--cpus-per-cell", help="CPUs Ray reserves for each stage (a matrix cell).")] = 1.0,
 ) -> None:
     """Run the stages in dependency order; unchanged stages are skipped, a stopped run resumes."""
     commands = _commands(ctx)
     pipe = pl.load(file, scale=scale, overrides=overrides or [], commands=commands)
+    runner = pl.executor(executor, address=address, cpus_per_cell=cpus_per_cell)
+    if executor == "ray":  # join the cluster before any stage starts: a bad address fails here
+        runner.connect()
+        cpus = runner.resources().get("CPU", 0)
+        console.print(f"[dim]ray: {cpus:g} CPUs, {cpus_per_cell:g} per stage[/]", highlight=False)
     results: list[pl.StageResult] = pl.plan(pipe, only=only, start=start, force=force, commands=commands)
     # The stage commands print their own progress bars, so the overview is printed between
     # stages rather than kept live on screen.
@@ -80,9 +96,11 @@ def run(
 
     try:
         results = pl.run(pipe, only=only, start=start, force=force, on_update=on_update,
-                         commands=commands)
+                         commands=commands, executor=runner)
     finally:
         console.print(_overview(pipe, results))
+        if executor == "ray":
+            runner.shutdown()
     done = sum(r.status == "done" for r in results)
     cached = sum(r.status == "cached" for r in results)
     console.print(f"[green]pipeline {pipe.name}: {done} stage(s) run, {cached} cached[/]; state in "

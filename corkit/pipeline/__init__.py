@@ -36,13 +36,35 @@ fingerprint are written atomically to ``ROOT/.pipeline/state.json``. A later run
 whose key is unchanged and whose output is still there with the same fingerprint; changing an
 option therefore reruns exactly that stage and what depends on it. A stage is recorded only
 when it finishes, so an interrupted pipeline resumes at the stage that was running.
+
+Executors: by default the stages run here, one after the other (``--executor local``). With
+``--executor ray`` every stage whose inputs are ready runs at once as a Ray task — the cells of
+a matrix side by side over a cluster's CPUs — while this process alone decides what runs and
+writes the state file, so caching, fingerprints and resume are those of a local run (see
+:mod:`corkit.pipeline.ray_executor`; Ray is the optional extra ``corkit[ray]``).
 """
 
 from corkit.pipeline.commands import CORKIT_OUTPUTS, Artefact, CommandTable
-from corkit.pipeline.runner import STATUSES, StageResult, plan, run
+from corkit.pipeline.runner import STATUSES, Job, LocalExecutor, StageResult, plan, run
 from corkit.pipeline.spec import load
 from corkit.pipeline.stage import Pipeline, Stage
 from corkit.pipeline.state import STATE_FILE, State, fingerprint, stage_key
 
-__all__ = ["CORKIT_OUTPUTS", "STATE_FILE", "STATUSES", "Artefact", "CommandTable", "Pipeline", "Stage",
-           "StageResult", "State", "fingerprint", "load", "plan", "run", "stage_key"]
+__all__ = ["CORKIT_OUTPUTS", "STATE_FILE", "STATUSES", "Artefact", "CommandTable", "Job", "LocalExecutor",
+           "Pipeline", "Stage", "StageResult", "State", "executor", "fingerprint", "load", "plan", "run", "stage_key"]
+
+
+def executor(name: str = "local", *, address: str | None = None, cpus_per_cell: float = 1.0):
+    """The executor named by ``--executor``: ``local`` (here, one stage after the other) or
+    ``ray`` (:class:`corkit.pipeline.ray_executor.RayExecutor`; Ray is imported only then)."""
+    from corkit.errors import CorkitError
+
+    if name == "local":
+        if address is not None:
+            raise CorkitError("--address names a Ray cluster; use it with --executor ray")
+        return LocalExecutor()
+    if name == "ray":
+        from corkit.pipeline.ray_executor import RayExecutor
+
+        return RayExecutor(address=address, cpus_per_cell=cpus_per_cell)
+    raise CorkitError(f"unknown --executor '{name}'; known: local, ray")

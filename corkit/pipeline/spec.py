@@ -25,12 +25,15 @@ def load(path: str | Path, *, commands: CommandTable, scale: float = 1.0,
         doc = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise CorkitError(f"{path}: invalid TOML: {exc}") from None
-    head = doc.get("pipeline", {})
+    head = _head(doc.get("pipeline", {}), path)
     name = str(head.get("name", path.stem))
     raw_stages = doc.get("stages")
     if not isinstance(raw_stages, dict) or not raw_stages:
         raise CorkitError(f"{path}: no [stages.NAME] tables")
-    variables = {"name": name, **{k: str(v) for k, v in doc.get("vars", {}).items()}}
+    raw_vars = doc.get("vars", {})
+    if not isinstance(raw_vars, dict):
+        raise CorkitError(f"{path}: 'vars' must be a table ([vars] with NAME = value lines)")
+    variables = {"name": name, **{k: str(v) for k, v in raw_vars.items()}}
     variables["root"] = _substitute(str(head.get("root", f".corkit/{name}")), variables, f"{path}: root")
     unknown_top = set(doc) - {"pipeline", "stages", "vars"}
     if unknown_top:
@@ -59,6 +62,30 @@ def load(path: str | Path, *, commands: CommandTable, scale: float = 1.0,
     for st in stages.values():
         table.validate(st)
     return Pipeline(name, path, Path(variables["root"]), stages, order)
+
+
+# the [pipeline] table: key → (what it holds, check)
+_HEAD_KEYS = {
+    "name": ("a string", lambda v: isinstance(v, str) and v != ""),
+    "root": ("a string (a folder)", lambda v: isinstance(v, str) and v != ""),
+    "scale": ("a list of option names, e.g. [\"steps\", \"episodes\"]",
+              lambda v: isinstance(v, list) and all(isinstance(k, str) for k in v)),
+}
+
+
+def _head(head: Any, path: Path) -> dict[str, Any]:
+    """The checked ``[pipeline]`` table: an unknown key (a typo such as ``scales``) or a value
+    of the wrong kind is refused rather than ignored."""
+    if not isinstance(head, dict):
+        raise CorkitError(f"{path}: 'pipeline' must be a table ([pipeline] with name, root, scale)")
+    unknown = sorted(set(head) - set(_HEAD_KEYS))
+    if unknown:
+        raise CorkitError(f"{path}: unknown key(s) {', '.join(unknown)} in the pipeline table; "
+                          f"known: {', '.join(_HEAD_KEYS)}")
+    for key, (what, ok) in _HEAD_KEYS.items():
+        if key in head and not ok(head[key]):
+            raise CorkitError(f"{path}: pipeline key '{key}' must be {what}, got {head[key]!r}")
+    return head
 
 
 def _expand_matrices(raw: dict[str, Any], path: Path) -> list[tuple[str, dict[str, Any], dict[str, Any]]]:

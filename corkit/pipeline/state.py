@@ -41,9 +41,18 @@ class State:
         self.stages: dict[str, dict[str, Any]] = {}
         if self.path.exists():
             try:
-                self.stages = json.loads(self.path.read_text())["stages"]
-            except (json.JSONDecodeError, KeyError) as exc:
-                raise CorkitError(f"corrupt pipeline state '{self.path}' ({exc}); delete it to start over") from None
+                stages = json.loads(self.path.read_bytes().decode("utf-8"))["stages"]
+                if not isinstance(stages, dict) or not all(isinstance(e, dict) for e in stages.values()):
+                    raise ValueError("'stages' is not a table of stage records")
+                for name, e in stages.items():
+                    for k in ("key", "started", "output", "fingerprint"):
+                        if e.get(k) is not None and not isinstance(e[k], str):
+                            raise ValueError(f"stage '{name}': {k} is not a string")
+            except (ValueError, UnicodeDecodeError, KeyError, TypeError) as exc:
+                raise CorkitError(f"corrupt pipeline state '{self.path}' ({type(exc).__name__}: "
+                                  f"{str(exc).splitlines()[0] if str(exc) else exc!r}); delete it to start "
+                                  f"over (every stage reruns)") from None
+            self.stages = stages
 
     def record(self, name: str, entry: dict[str, Any]) -> None:
         self.stages[name] = entry
