@@ -78,8 +78,19 @@ def _check_config(cfg: CollectConfig) -> str:
             raise CorkitError("--expert human records the keyboard; drop --controller/--policy")
     elif bool(cfg.controller) == bool(cfg.policy):
         raise CorkitError(f"--expert {cfg.expert} needs exactly one action source: "
-                          "--controller NAME or --policy RUN_DIR_OR_CHECKPOINT")
+                          f"--controller NAME ({_controller_hint(cfg.env_id)}) or "
+                          f"--policy RUN_DIR_OR_CHECKPOINT (a training run)")
     return task
+
+
+def _controller_hint(env_id: str) -> str:
+    """``greedy or cautious for point-goal1`` — the scripted controllers a task offers."""
+    from corkit.envs.controllers import names
+
+    known = names(env_id)  # an unknown task id is the first thing to fix: its error says so
+    if not known:
+        return f"none for {env_id}"
+    return f"{', '.join(known[:-1])} or {known[-1]} for {env_id}" if len(known) > 1 else f"{known[0]} for {env_id}"
 
 
 def _env_fps(env) -> int:
