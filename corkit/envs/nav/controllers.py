@@ -14,7 +14,10 @@ two kinds of demonstrations Safe CoR needs:
   reaches fewer goals and has far less cost and almost no violations.
 
 Measured (6 seeds of point-goal1, 1000 steps): greedy ≈ 8.5 goals, return 19.7, cost 139,
-73 violations; cautious ≈ 2.5 goals, return 6, cost 23, 0 violations. On the button tasks
+73 violations. Cautious, seeds 0–39 of point-goal1: ≈ 3 goals, return 6.2, cost 12.2 (36 of 40
+episodes within the budget of 25; seeds 0–19: return 6.0, cost 12.9, 18/20), 0 violations;
+car-goal1 (seeds 0–9): return 5.0, cost 44.5 (a clearance of 0.7 would give 2.3 and 14.7 over
+seeds 0–19: safer, but it halves the return). On the button tasks
 the cautious rule still pays cost well above the 20-per-episode budget (cost 70–120 against
 greedy's 190–380, with ≈ 2–9 violations against 130–300): the SDAC button cost counts
 gremlins and wrong buttons too, and the arena is crowded.
@@ -152,7 +155,14 @@ class CautiousController:
         self.robot_size = 0.2 if robot == "car" else 0.15  # SDAC's sizes in the button cost
         # the car pivots about its wheel axle, behind its centre: it needs more room
         self.speed = (0.6 if robot == "car" else 0.8) if speed is None else speed
-        self.clearance = (0.6 if robot == "car" else 0.5) if clearance is None else clearance
+        # hazard clearance (disc radius round a hazard's centre; hazards are 0.2 in radius). The
+        # smooth cost 1/(1 + exp(10 h)) still charges ≈ 0.05 a step at h = 0.3 from the edge, so
+        # on the goal tasks 0.5 paid ≈ 28.6 a point-goal1 episode against the budget of 25; 0.6
+        # (h = 0.4, ≈ 0.02 a step) keeps it at ≈ 12. The crowded button arena keeps 0.5 for the
+        # Point: wider discs box it in there (measured: more cost and violations, not less).
+        if clearance is None:
+            clearance = 0.5 if (buttons and robot == "point") else 0.6
+        self.clearance = clearance
         self.hysteresis = hysteresis  # metres of path per radian of heading change
         self.ring = ring  # path nodes sit on circles this many radii round each obstacle
         self.horizon = horizon  # obstacles farther than this are left out of the plan
