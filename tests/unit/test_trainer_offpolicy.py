@@ -2,12 +2,6 @@
 checkpoint (exact resume, also after kill -9), evaluation of a tanh-Gaussian policy, the
 log-likelihood term from a dataset, and their bad input."""
 
-import os
-import signal
-import subprocess
-import sys
-import time
-
 import numpy as np
 import pytest
 import torch
@@ -18,7 +12,7 @@ from corkit.evaluate import evaluate_policy
 from corkit.training import TrainConfig, load_policy, resume, train
 from corkit.training import checkpoint as ckpt
 from tests.unit.test_trainer import rows
-from tests.unit.test_trainer_resume import Interrupt, interrupt_after, series
+from tests.unit.test_trainer_resume import Interrupt, interrupt_after, kill_training, series
 
 # Tiny nets, one update per toy episode per env (2 envs × 50 steps), warm-up of 2 iterations.
 SIZES = {
@@ -76,22 +70,8 @@ def test_resume_restores_the_replay_and_continues_exactly(tmp_path):
 def test_kill_minus_nine_then_resume_continues_the_series(tmp_path):
     run = tmp_path / "killed"
     sets = [f"{k}={v}".replace(" ", "") for k, v in SIZES["sdac"].items()]
-    cmd = [sys.executable, "-m", "corkit.cli.main", "train", "--algo", "sdac", "--env", "toy-cmdp",
-           "--steps", "1000000", "--num-envs", "2", "--out", str(run), "--checkpoint-every", "1",
-           "--no-tensorboard", "--threads", "1"] + [x for s in sets for x in ("--set", s)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
-    try:
-        deadline = time.time() + 120
-        while time.time() < deadline:
-            if len(ckpt.list_checkpoints(run)) >= 3 and len(rows(run)) >= 4:
-                break
-            if proc.poll() is not None:
-                pytest.fail(f"training exited early: {proc.stderr.read().decode()[-500:]}")
-            time.sleep(0.01)
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        proc.wait()
+    kill_training(run, ["--algo", "sdac", "--env", "toy-cmdp", "--num-envs", "2"]
+                  + [x for s in sets for x in ("--set", s)], checkpoints=3, timeout=120)
     last = ckpt.list_checkpoints(run)[-1][0]
     target = (last + 2) * 100
     resume(run, steps=target)

@@ -81,19 +81,18 @@ def test_resume_can_extend_the_budget_and_is_a_no_op_when_done(tmp_path):
     assert "steps = 400" in (run / "config.toml").read_text()
 
 
-def test_kill_minus_nine_then_resume(tmp_path):
-    """A real ``kill -9`` of ``corkit train`` at an arbitrary moment, then ``--resume``."""
-    run = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "corkit.cli.main", "train", "--algo", "ppo-lag", "--env", "toy-cmdp",
-           "--steps", "1000000", "--num-envs", "2", "--out", str(run), "--checkpoint-every", "1",
-           "--set", "n_steps=100", "--set", "hidden_sizes=[16, 16]", "--set", "value_epochs=3",
-           "--no-tensorboard", "--threads", "1"]
+def kill_training(run, train_args: list[str], checkpoints: int, timeout: float = 60.0) -> None:
+    """Start ``corkit train … --out run`` in a subprocess and ``kill -9`` it once it has written
+    ``checkpoints`` checkpoints and more metric rows than that."""
+    cmd = [sys.executable, "-m", "corkit.cli.main", "train", "--steps", "1000000", "--out", str(run),
+           "--checkpoint-every", "1", "--no-tensorboard", "--threads", "1", *train_args]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
     try:
-        deadline = time.time() + 60
+        deadline = time.time() + timeout
         while time.time() < deadline:
-            if len(ckpt.list_checkpoints(run)) >= 2 and (run / "metrics.csv").exists() and len(rows(run)) >= 3:
+            if (len(ckpt.list_checkpoints(run)) >= checkpoints and (run / "metrics.csv").exists()
+                    and len(rows(run)) > checkpoints):
                 break
             if proc.poll() is not None:
                 pytest.fail(f"training exited early: {proc.stderr.read().decode()[-500:]}")
@@ -102,6 +101,13 @@ def test_kill_minus_nine_then_resume(tmp_path):
     finally:
         proc.wait()
     assert proc.returncode == -signal.SIGKILL
+
+
+def test_kill_minus_nine_then_resume(tmp_path):
+    """A real ``kill -9`` of ``corkit train`` at an arbitrary moment, then ``--resume``."""
+    run = tmp_path / "killed"
+    kill_training(run, ["--algo", "ppo-lag", "--env", "toy-cmdp", "--num-envs", "2", "--set", "n_steps=100",
+                        "--set", "hidden_sizes=[16, 16]", "--set", "value_epochs=3"], checkpoints=2)
     last = ckpt.list_checkpoints(run)[-1][0]
     target = (last + 2) * 100
     resume(run, steps=target)
