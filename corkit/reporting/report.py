@@ -147,14 +147,17 @@ def render_markdown(tables: list[Table], figures: list[Path], thresholds: dict[s
                     warnings: list[str], cfg: ReportConfig) -> str:
     parts = ["# corkit report", "",
              f"Grouped by `{','.join(cfg.group_by) or '(nothing)'}`; cells are mean ± std over the "
-             f"group's seeds (n); best values in **bold** (each algorithm against its CoR variants "
-             f"where both are present, otherwise across rows)."]
+             f"group's seeds (n); best values in **bold** among the rows within the cost budget "
+             f"(each algorithm against its CoR variants where both are present, otherwise across "
+             f"rows; no row within the budget, nothing bold)."]
     for table in tables:
         parts += ["", f"## {table.env}", ""]
         if table.cost_limit is not None:
             parts += [f"Cost budget per episode d·T = {table.cost_limit:g} "
                       f"(d = {thresholds.get(table.env):g} per step).", ""]
         parts.append(tables_mod.markdown_table(table))
+        if "cor" in cfg.group_by:
+            parts += [f"\nWhat CoR did: {line}." for line in _cor_lines(table)]
         for fig in figures:
             if fig.suffix == ".png" and fig.stem == f"learning_curves_{_slug(table.env)}":
                 parts += ["", f"![learning curves on {table.env}]({fig.name})", "",
@@ -171,11 +174,34 @@ def render_markdown(tables: list[Table], figures: list[Path], thresholds: dict[s
               f"`train`: mean of the training log's last {FINAL_WINDOW:.0%} of iterations.",
               "- Reward / Cost: per-episode sums; CV: steps with a constraint violation per episode; "
               "Total CV (training): violations summed over all training steps (last `total_violations`).",
-              "- Score = reward − 5 · cost; Success: share of episodes where the task reported success.",
+              "- Score = reward − 5 · cost; Success: share of episodes where the task reported success "
+              "(navigation tasks: the episode reached the task's `success_goals` goals).",
               "- n: seeds for agent rows (± = std over seeds), episodes for expert rows (± = std over "
               "episodes).",
               ""]
     return "\n".join(parts)
+
+
+def _cor_lines(table: Table) -> list[str]:
+    """One line per CoR variant: ``PPO-Lag+CoR vs PPO-Lag: reward X vs Y, cost A vs B (budget 25)``,
+    against the block's run without CoR (the block's first agent row, see ``_ordered``)."""
+    blocks: dict[tuple, list] = {}
+    for row in table.rows:
+        if row.kind == "agent":
+            blocks.setdefault(row.block, []).append(row)
+    budget = f" (budget {table.cost_limit:g})" if table.cost_limit is not None else ""
+
+    def num(row, key: str) -> str:
+        mean = row.cells[key]["mean"]
+        return "–" if mean is None else f"{mean:.3g}"
+
+    lines = []
+    for base, *others in blocks.values():
+        if "CoR" in base.label:
+            continue
+        lines += [f"{o.label} vs {base.label}: reward {num(o, 'reward')} vs {num(base, 'reward')}, "
+                  f"cost {num(o, 'cost')} vs {num(base, 'cost')}{budget}" for o in others if "CoR" in o.label]
+    return lines
 
 
 def _slug(text: str) -> str:
