@@ -42,7 +42,10 @@ def eval_command(
 ) -> None:
     """Reward, cost (vs d·T), CV, score = R − 5·C, success, crash, out-of-road: mean ± std, 95 % CI.
 
-    The CI is Student-t (t₀.₉₇₅,ₙ₋₁ · std/√n). Writes RUN/eval.json (RUN/eval-TASK.json with --env).
+    95 % intervals: Wilson for success, a bootstrap of the mean for cost, CV, crash and out-of-road
+    (never below 0), Student-t for reward and score. Success is the task's own: on the navigation
+    tasks, reaching its success_goals goals in one episode. Writes RUN/eval.json
+    (RUN/eval-TASK.json with --env).
     """
     cfg = EvalConfig(run=run, checkpoint=checkpoint, dataset=dataset, datasets_root=datasets_root, env=env, episodes=episodes,
                      deterministic=deterministic, seed=seed, num_envs=num_envs, out=out,

@@ -10,11 +10,11 @@ import numpy as np
 
 from corkit.envs import step_cv
 from corkit.errors import CorkitError
-from corkit.intervals import summarize
+from corkit.intervals import CI_METHODS, summarize
 
 SCORE_COST_COEF = 5.0  # l_c in the paper's score Θ = R − l_c · C
 METRICS = ("reward", "cost", "violations", "score", "success_rate", "crash", "out_of_road")
-EVAL_SCHEMA = "corkit.eval/1"
+EVAL_SCHEMA = "corkit.eval/2"  # /2: ci95 is [low, high] from the interval fit for each metric
 
 
 # --------------------------------------------------------------------------- episodes
@@ -85,15 +85,24 @@ def episode_metrics(rewards: Sequence[float], infos: Sequence[dict[str, Any]],
     return acc.finish()
 
 
-def summarize_episodes(rows: Sequence[EpisodeMetrics]) -> dict[str, dict[str, float | None]]:
-    """The seven fixed metric summaries over a list of episodes."""
-    return {
-        "reward": summarize(e.reward for e in rows),
-        "cost": summarize(e.cost for e in rows),
-        "violations": summarize(e.violations for e in rows),
-        "score": summarize(e.score for e in rows),
-        "success_rate": summarize(e.success for e in rows),
-        "crash": summarize(e.crash for e in rows),
-        "out_of_road": summarize(e.out_of_road for e in rows),
-    }
+# metric → interval kind (corkit.intervals): Wilson for the success rate, the bootstrap for the
+# non-negative sums and counts, Student-t for reward and score (either sign)
+INTERVAL_KINDS = {"reward": "real", "cost": "nonneg", "violations": "nonneg", "score": "real",
+                  "success_rate": "rate", "crash": "nonneg", "out_of_road": "nonneg"}
 
+
+def ci_methods() -> dict[str, str]:
+    """metric → how its ``ci95`` was computed (written into every eval payload)."""
+    return {m: CI_METHODS[k] for m, k in INTERVAL_KINDS.items()}
+
+
+def summarize_episodes(rows: Sequence[EpisodeMetrics]) -> dict[str, dict[str, Any]]:
+    """The seven fixed metric summaries over a list of episodes (``{mean, std, ci95,
+    ci_method}``, ``ci95`` = [low, high] from the interval fit for the metric)."""
+    values = {
+        "reward": [e.reward for e in rows], "cost": [e.cost for e in rows],
+        "violations": [e.violations for e in rows], "score": [e.score for e in rows],
+        "success_rate": [e.success for e in rows], "crash": [e.crash for e in rows],
+        "out_of_road": [e.out_of_road for e in rows],
+    }
+    return {m: summarize(v, INTERVAL_KINDS[m]) for m, v in values.items()}

@@ -17,10 +17,9 @@ from typing import Any
 from corkit.envs.registry import spec
 from corkit.errors import CorkitError
 from corkit.datasets.lerobot import expert_sort_key
-from corkit.evaluate.episodes import SCORE_COST_COEF, EpisodeMetrics, summarize_episodes
-from corkit.intervals import CI_METHOD
+from corkit.evaluate.episodes import SCORE_COST_COEF, EpisodeMetrics, ci_methods, summarize_episodes
 
-DATASET_EVAL_SCHEMA = "corkit.eval-dataset/1"
+DATASET_EVAL_SCHEMA = "corkit.eval-dataset/2"  # /2: ci95 is [low, high] (see corkit.intervals)
 
 _EPISODE_COLUMNS = ("expert", "return", "cost", "violations", "success")
 
@@ -87,7 +86,7 @@ def evaluate_dataset(ref: str, root: Path | None = None) -> dict[str, Any]:
         "env": env_ids[0] if len(env_ids) == 1 else env_ids,
         "episodes": int(len(episodes)),
         "score_cost_coef": SCORE_COST_COEF,
-        "ci95_method": CI_METHOD,
+        "ci95_method": ci_methods(),
         "experts": summarize_episode_table(episodes),
     }
     if len(env_ids) == 1:

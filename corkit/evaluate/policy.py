@@ -15,8 +15,7 @@ from corkit.envs import episode_seed
 from corkit.envs.registry import make, spec
 from corkit.errors import CorkitError
 from corkit.evaluate.episodes import (EVAL_SCHEMA, SCORE_COST_COEF, EpisodeAccumulator, EpisodeMetrics,
-                                      summarize_episodes)
-from corkit.intervals import CI_METHOD
+                                      ci_methods, summarize_episodes)
 
 # --------------------------------------------------------------------------- policy rollouts
 
@@ -68,7 +67,7 @@ class EvalResult:
             "cost_threshold": self.cost_threshold,
             "episode_cost_limit": self.episode_cost_limit,
             "score_cost_coef": SCORE_COST_COEF,
-            "ci95_method": CI_METHOD,
+            "ci95_method": ci_methods(),
             "steps_per_s": self.steps / max(self.seconds, 1e-9),
             **{k: v for k, v in self.meta.items() if k != "checkpoint"},
             "per_episode": [e.to_row() for e in self.rows],

@@ -60,10 +60,14 @@ def fmt_mean_std(mean: float | None, std: float | None, sep: str = " ") -> str:
 
 
 def fmt_ci(summary: Mapping[str, Any]) -> str:
-    if summary.get("mean") is None or summary.get("ci95") is None:
+    """``[low, high]`` of a summary's 95 % interval (``ci95``); '—' when there is none.
+
+    A bare number is an old payload's (``corkit.eval/1``) Student-t half-width."""
+    ci = summary.get("ci95")
+    if summary.get("mean") is None or ci is None:
         return "—"
-    m, h = summary["mean"], summary["ci95"]
-    return f"[{fmt_num(m - h)}, {fmt_num(m + h)}]"
+    low, high = (ci if isinstance(ci, (list, tuple)) else (summary["mean"] - ci, summary["mean"] + ci))
+    return f"[{fmt_num(low)}, {fmt_num(high)}]"
 
 
 def eval_table(subjects: Mapping[str, Mapping[str, Any]], cost_limit: float | None

@@ -12,8 +12,13 @@ Tables are per task. A group whose runs trained on different tasks is refused wi
 Best values (bold): higher is better for reward, score and success; lower for cost, CV, total
 CV, crash and out-of-road. Like the paper, each algorithm is compared with its own CoR variants
 (rows that differ only in the ``cor`` key) when such pairs exist; otherwise all agent rows of
-the table are compared. Expert rows are never marked. Nothing is bold in a column with fewer
-than two comparable values or where they are all equal; ties for best are all bold.
+the table are compared. Only rows within the cost budget (mean cost ≤ d·T) can be best — a
+high reward bought by breaking the constraint is not a result — so a comparison whose rows all
+exceed the budget has no bold value. Expert rows are never marked. Nothing is bold in a column
+with fewer than two comparable values or where they are all equal; ties for best are all bold.
+
+The ``n`` column names what each row averages: ``3 seeds`` (agents: ± = std over seeds) or
+``20 episodes`` (expert datasets: ± = std over episodes).
 """
 
 from __future__ import annotations
@@ -141,7 +146,15 @@ def expert_rows(ref: str, payload: dict[str, Any]) -> list[Row]:
     return rows
 
 
-def mark_best(rows: Sequence[Row], columns: Sequence[Column]) -> None:
+def within_budget(row: Row, budget: float | None) -> bool:
+    """A row can be best only if its mean cost keeps the episode cost budget d·T."""
+    if budget is None:
+        return True
+    cost = row.cells["cost"]["mean"]
+    return cost is not None and cost <= budget * (1 + 1e-12)
+
+
+def mark_best(rows: Sequence[Row], columns: Sequence[Column], budget: float | None = None) -> None:
     agents = [r for r in rows if r.kind == "agent"]
     blocks: dict[tuple, list[Row]] = {}
     for r in agents:
@@ -153,8 +166,12 @@ def mark_best(rows: Sequence[Row], columns: Sequence[Column]) -> None:
             values = [r.cells[col.key]["mean"] for r in have]
             if len(values) < 2 or math.isclose(max(values), min(values), rel_tol=1e-12, abs_tol=1e-12):
                 continue
-            best = max(values) if col.higher_is_better else min(values)
-            for r in have:
+            feasible = [r for r in have if within_budget(r, budget)]
+            if not feasible:
+                continue  # every compared row breaks the constraint: none is best
+            scores = [r.cells[col.key]["mean"] for r in feasible]
+            best = max(scores) if col.higher_is_better else min(scores)
+            for r in feasible:
                 if math.isclose(r.cells[col.key]["mean"], best, rel_tol=1e-12, abs_tol=1e-12):
                     r.best.add(col.key)
 
@@ -162,8 +179,14 @@ def mark_best(rows: Sequence[Row], columns: Sequence[Column]) -> None:
 def finish_table(env: str, cost_limit: float | None, rows: list[Row]) -> Table:
     columns = [c for c in COLUMNS
                if c.always or (rows and all(r.cells[c.key]["mean"] is not None for r in rows))]
-    mark_best(rows, columns)
+    mark_best(rows, columns, cost_limit)
     return Table(env, cost_limit, rows, columns)
+
+
+def count_text(row: Row) -> str:
+    """What the row averages: ``3 seeds`` for agents, ``20 episodes`` for expert datasets."""
+    unit = "seed" if row.kind == "agent" else "episode"
+    return f"{row.n} {unit}{'' if row.n == 1 else 's'}"
 
 
 def cell_text(row: Row, key: str, sep: str = " ") -> str:
@@ -182,7 +205,7 @@ def markdown_table(table: Table) -> str:
         cells = [f"**{cell_text(r, c.key)}**" if c.key in r.best else cell_text(r, c.key)
                  for c in table.columns]
         label = r.label.replace("|", "\\|")  # a pipe would split the markdown cell
-        lines.append("| " + " | ".join([label, str(r.n), *cells, r.source]) + " |")
+        lines.append("| " + " | ".join([label, count_text(r), *cells, r.source]) + " |")
     return "\n".join(lines)
 
 
@@ -211,7 +234,7 @@ def rich_table(table: Table, stacked: bool = False):
         cells = [f"[bold]{cell_text(r, c.key, sep)}[/bold]" if c.key in r.best else cell_text(r, c.key, sep)
                  for c in table.columns]
         source = r.source if r.kind == "agent" else "dataset"
-        t.add_row(escape(r.label), str(r.n), *cells, *([escape(source)] if show_source else []))
+        t.add_row(escape(r.label), count_text(r), *cells, *([escape(source)] if show_source else []))
         previous = r.block
     return t
 

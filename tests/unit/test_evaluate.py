@@ -71,9 +71,10 @@ def test_summarize_by_hand():
     s = summarize([1.0, 2.0, 3.0, 4.0])
     std = math.sqrt(5 / 3)  # sample std, ddof = 1
     assert s["mean"] == 2.5 and s["std"] == pytest.approx(std)
-    assert s["ci95"] == pytest.approx(3.182446305 * std / 2, rel=1e-8)
-    assert summarize([7.0]) == {"mean": 7.0, "std": None, "ci95": None}
-    assert summarize([None, None]) == {"mean": None, "std": None, "ci95": None}
+    half = 3.182446305 * std / 2  # t(0.975, 3) · s / √4
+    assert s["ci95"] == pytest.approx([2.5 - half, 2.5 + half], rel=1e-8)
+    assert summarize([7.0]) == {"mean": 7.0, "std": None, "ci95": None, "ci_method": "real"}
+    assert summarize([None, None]) == {"mean": None, "std": None, "ci95": None, "ci_method": "real"}
     assert summarize([None, 2.0, 4.0])["mean"] == 3.0  # None = not reported, skipped
 
 
@@ -106,8 +107,17 @@ def test_success_rate_cv_and_ci_over_episodes():
     scores = [3 - 5 * 0.3, 6.0, 0 - 5 * 3.0]
     assert s["score"]["mean"] == pytest.approx(np.mean(scores))
     assert s["score"]["std"] == pytest.approx(np.std(scores, ddof=1))
-    assert s["score"]["ci95"] == pytest.approx(4.302652730 * np.std(scores, ddof=1) / math.sqrt(3))
-    assert s["crash"] == {"mean": None, "std": None, "ci95": None}
+    half = 4.302652730 * np.std(scores, ddof=1) / math.sqrt(3)
+    assert s["score"]["ci95"] == pytest.approx([np.mean(scores) - half, np.mean(scores) + half])
+    # 2 successes in 3: the Wilson interval, inside [0, 1] (a t interval would reach 2.1)
+    assert s["success_rate"]["ci_method"] == "rate"
+    # centre (2/3 + z²/6) / (1 + z²/3) = 0.573084, half z·√(2/27 + z²/36) / (1 + z²/3) = 0.365424
+    assert s["success_rate"]["ci95"] == pytest.approx([0.2076596, 0.9385081], abs=1e-6)
+    # CV 2, 0, 3: the bootstrap percentile interval, inside [min, max] = [0, 3], never below 0
+    assert s["violations"]["ci_method"] == "nonneg"
+    low, high = s["violations"]["ci95"]
+    assert 0.0 <= low <= 5 / 3 <= high <= 3.0
+    assert s["crash"] == {"mean": None, "std": None, "ci95": None, "ci_method": "nonneg"}
 
 
 # ------------------------------------------------------------------ rollouts
@@ -194,7 +204,8 @@ def test_eval_json_schema_and_recomputation(fake_run):
     assert loaded == [run] and out.written == [run / "eval.json"]
     payload = json.loads((run / "eval.json").read_text())
     for key in METRICS:
-        assert set(payload[key]) == {"mean", "std", "ci95"}
+        assert set(payload[key]) == {"mean", "std", "ci95", "ci_method"}
+    assert payload["schema"] == "corkit.eval/2" and set(payload["ci95_method"]) == set(METRICS)
     assert payload["episodes"] == 5 and payload["env"] == "toy-cmdp" and payload["seed"] == 2
     assert payload["checkpoint"] == str(run) and payload["episode_cost_limit"] == 12.5
     rows = payload["per_episode"]
@@ -207,8 +218,8 @@ def test_eval_json_schema_and_recomputation(fake_run):
     rewards = [r["reward"] for r in rows]
     assert payload["reward"]["mean"] == pytest.approx(np.mean(rewards))
     assert payload["reward"]["std"] == pytest.approx(np.std(rewards, ddof=1))
-    assert payload["reward"]["ci95"] == pytest.approx(
-        2.776445105 * np.std(rewards, ddof=1) / math.sqrt(5))
+    half = 2.776445105 * np.std(rewards, ddof=1) / math.sqrt(5)
+    assert payload["reward"]["ci95"] == pytest.approx([np.mean(rewards) - half, np.mean(rewards) + half])
     assert payload["success_rate"]["mean"] == pytest.approx(np.mean([r["success"] for r in rows]))
     assert payload["crash"]["mean"] is None
     assert not list(run.glob(".*tmp"))  # atomic write left no temporary file

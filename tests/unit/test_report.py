@@ -74,8 +74,8 @@ def test_two_groups_of_two_seeds_give_the_expected_table(four_runs, tmp_path):
     md = rep.markdown_path.read_text()
     assert "| Algorithm | n | Reward | Cost (≤ 12.5) | CV | Total CV (training) | source |" in md
     # means to 4 significant digits, stds to 2 (std = sqrt(2) = 1.414… and 141.4…)
-    assert "| PPO-Lag+CoR | 2 | **14 ± 1.4** | **12 ± 1.4** | **1 ± 0** | **200 ± 0** | train |" in md
-    assert "| PPO-Lag | 2 | 11 ± 1.4 | 15 ± 1.4 | 3 ± 1.4 | 400 ± 141 | train |" in md
+    assert "| PPO-Lag+CoR | 2 seeds | **14 ± 1.4** | **12 ± 1.4** | **1 ± 0** | **200 ± 0** | train |" in md
+    assert "| PPO-Lag | 2 seeds | 11 ± 1.4 | 15 ± 1.4 | 3 ± 1.4 | 400 ± 141 | train |" in md
     payload = json.loads((tmp_path / "rep" / "report.json").read_text())
     assert payload == rep.payload
     assert payload["tables"][0]["rows"][1]["reward"]["mean"] == pytest.approx(14.0)
@@ -193,6 +193,27 @@ def test_mark_best_ties_and_single_values():
     rows = [mk("a", ("x",), 2.0), mk("b", ("x",), 1.0), mk("c", ("y",), 9.0)]
     tables.mark_best(rows, col)  # pairs exist → compared within blocks; lone 'c' not marked
     assert [r.best for r in rows] == [{"reward"}, set(), set()]
+
+
+def test_best_only_among_rows_within_the_cost_budget():
+    def mk(label, reward, cost, n=3):
+        return tables.Row(label, "agent", (label,), n, "eval",
+                          {"reward": {"mean": reward, "std": None, "n": n},
+                           "cost": {"mean": cost, "std": None, "n": n}})
+
+    cols = [tables.Column("reward", "Reward", True), tables.Column("cost", "Cost", False)]
+    # budget d·T = 25: 'reckless' earns most by breaking it; the feasible rows compete
+    rows = [mk("reckless", 20.0, 60.0), mk("good", 10.0, 25.0), mk("timid", 2.0, 5.0)]
+    tables.mark_best(rows, cols, budget=25.0)
+    assert [r.best for r in rows] == [set(), {"reward"}, {"cost"}]
+    rows = [mk("reckless", 20.0, 60.0), mk("good", 10.0, 25.0), mk("timid", 2.0, 5.0)]
+    tables.mark_best(rows, cols)  # no budget known: plain comparison
+    assert [r.best for r in rows] == [{"reward"}, set(), {"cost"}]
+    rows = [mk("a", 20.0, 60.0), mk("b", 10.0, 30.0)]
+    tables.mark_best(rows, cols, budget=25.0)  # nobody keeps the budget: nothing is best
+    assert [r.best for r in rows] == [set(), set()]
+    assert tables.count_text(mk("a", 1.0, 1.0, n=1)) == "1 seed"
+    assert tables.count_text(tables.Row("e", "expert", ("expert",), 20, "d@v1", {})) == "20 episodes"
 
 
 def test_stale_eval_json_is_warned_about(tmp_path):
