@@ -77,7 +77,7 @@ def test_greedy_reaches_goals_and_pays_more_cost_than_cautious():
     assert all(g["goals"] >= 2 for g in greedy)  # measured 3-4 goals per 500 steps
     assert all(c["goals"] >= 1 for c in cautious)  # it still gets somewhere
     g_cost, c_cost = sum(g["cost"] for g in greedy), sum(c["cost"] for c in cautious)
-    assert g_cost > 3 * c_cost  # measured ~110 vs ~15
+    assert g_cost > 3 * c_cost  # measured 113 vs 30 (two 500-step episodes)
     assert sum(g["violations"] for g in greedy) > 10 * max(1, sum(c["violations"] for c in cautious))
     assert sum(g["reward"] for g in greedy) > sum(c["reward"] for c in cautious)
 
@@ -85,3 +85,25 @@ def test_greedy_reaches_goals_and_pays_more_cost_than_cautious():
 def test_greedy_presses_buttons_and_drives_the_car():
     assert rollout("point-button1", "greedy", 0, 400)["goals"] >= 1
     assert rollout("car-goal1", "greedy", 0, 400)["goals"] >= 1
+
+
+def test_cautious_keeps_the_point_goal1_budget():
+    """The safe-expert stand-in is safe: full 1000-step episodes of point-goal1 stay within the
+    cost budget d·T = 25 on average and on most episodes, with no violation, and still earn.
+    Measured (seeds 0–7): cost 22.9, 20.6, 10.9, 3.8, 7.4, 26.3, 13.7, 35.5 (mean 17.6), return
+    mean 4.3. (With the earlier clearance of 0.5 the quickstart's 20 episodes paid 28.6.)"""
+    runs = [rollout("point-goal1", "cautious", seed, 1000) for seed in range(8)]
+    costs = [r["cost"] for r in runs]
+    assert np.mean(costs) <= 25.0
+    assert sum(c <= 25.0 for c in costs) >= 6
+    assert sum(r["violations"] for r in runs) == 0
+    assert np.mean([r["reward"] for r in runs]) >= 3.0
+    assert sum(r["goals"] for r in runs) >= 10  # measured 15
+
+
+def test_cautious_clearance_per_task():
+    assert CautiousController("point").clearance == 0.6  # goal tasks: the budget needs the room
+    assert CautiousController("car").clearance == 0.6
+    assert CautiousController("point", buttons=True).clearance == 0.5  # crowded arena: wider boxes it in
+    assert CautiousController("car", buttons=True).clearance == 0.6
+    assert CautiousController("point", clearance=0.7).clearance == 0.7
