@@ -11,6 +11,7 @@ from rich.markup import escape
 
 from corkit import pipeline as pl
 from corkit.cli.common import console, fmt, styled, table
+from corkit.errors import CorkitError
 
 app = typer.Typer(help="Run a whole experiment from a pipeline file, cached by stage.", no_args_is_help=True)
 
@@ -20,6 +21,18 @@ _STYLE = {"pending": "dim", "cached": "cyan", "running": "yellow", "done": "gree
 FileArg = Annotated[Path, typer.Argument(help="Pipeline file (TOML), e.g. pipelines/quickstart.toml.")]
 ScaleOpt = Annotated[float, typer.Option("--scale", help="Multiply the budgets the file lists under \\[pipeline] scale.")]
 SetOpt = Annotated[Optional[List[str]], typer.Option("--set", help="Override an option: STAGE.OPTION=VALUE (repeatable).")]
+VarOpt = Annotated[Optional[List[str]], typer.Option("--var", help="Override a \\[vars] entry: NAME=VALUE (repeatable).")]
+TargetOpt = Annotated[Optional[List[str]], typer.Option("--target", help="Only this stage (a matrix stage: all its cells) and the stages it needs (repeatable).")]
+
+
+def _vars(items: list[str] | None) -> dict[str, str]:
+    out = {}
+    for item in items or []:
+        name, eq, value = item.partition("=")
+        if not eq or not name.strip():
+            raise CorkitError(f"--var expects NAME=VALUE (e.g. --var env=toy-cmdp), got '{item}'")
+        out[name.strip()] = value
+    return out
 
 
 def _overview(pipe: pl.Pipeline, results: list[pl.StageResult]):
@@ -46,11 +59,12 @@ def command_table() -> pl.CommandTable:
 
 
 @app.command("show")
-def show(ctx: typer.Context, file: FileArg, scale: ScaleOpt = 1.0, overrides: SetOpt = None) -> None:
+def show(ctx: typer.Context, file: FileArg, scale: ScaleOpt = 1.0, overrides: SetOpt = None,
+         variables: VarOpt = None, targets: TargetOpt = None) -> None:
     """Print the plan: stages in run order, what they need, and whether they are cached."""
     commands = _commands(ctx)
-    pipe = pl.load(file, scale=scale, overrides=overrides or [], commands=commands)
-    console.print(_overview(pipe, pl.plan(pipe, commands=commands)))
+    pipe = pl.load(file, scale=scale, overrides=overrides or [], commands=commands, variables=_vars(variables))
+    console.print(_overview(pipe, pl.plan(pipe, commands=commands, targets=targets)))
     console.print("[dim]commands (@STAGE = that stage's output):[/]")
     for name in pipe.order:
         st = pipe.stages[name]
@@ -67,19 +81,22 @@ def run(
     force: Annotated[bool, typer.Option("--force", help="Rerun stages even when their inputs did not change.")] = False,
     scale: ScaleOpt = 1.0,
     overrides: SetOpt = None,
+    variables: VarOpt = None,
+    targets: TargetOpt = None,
     executor: Annotated[str, typer.Option("--executor", help="Where stages run: local (here, one at a time) or ray (every ready stage at once, as Ray tasks; needs corkit[ray]).")] = "local",
     address: Annotated[Optional[str], typer.Option("--address", help="Ray cluster to join (HOST:PORT, ray://HOST:PORT or auto); default $RAY_ADDRESS, a running `ray start`, else a local Ray.")] = None,
     cpus_per_cell: Annotated[float, typer.Option("--cpus-per-cell", help="CPUs Ray reserves for each stage (a matrix cell).")] = 1.0,
 ) -> None:
     """Run the stages in dependency order; unchanged stages are skipped, a stopped run resumes."""
     commands = _commands(ctx)
-    pipe = pl.load(file, scale=scale, overrides=overrides or [], commands=commands)
+    pipe = pl.load(file, scale=scale, overrides=overrides or [], commands=commands, variables=_vars(variables))
     runner = pl.executor(executor, address=address, cpus_per_cell=cpus_per_cell)
     if executor == "ray":  # join the cluster before any stage starts: a bad address fails here
         runner.connect()
         cpus = runner.resources().get("CPU", 0)
         console.print(f"[dim]ray: {cpus:g} CPUs, {cpus_per_cell:g} per stage[/]", highlight=False)
-    results: list[pl.StageResult] = pl.plan(pipe, only=only, start=start, force=force, commands=commands)
+    results: list[pl.StageResult] = pl.plan(pipe, only=only, start=start, force=force, commands=commands,
+                                            targets=targets)
     # The stage commands print their own progress bars, so the overview is printed between
     # stages rather than kept live on screen.
     last: dict[str, str] = {}
@@ -96,7 +113,7 @@ def run(
 
     try:
         results = pl.run(pipe, only=only, start=start, force=force, on_update=on_update,
-                         commands=commands, executor=runner)
+                         commands=commands, executor=runner, targets=targets)
     finally:
         console.print(_overview(pipe, results))
         if executor == "ray":

@@ -87,21 +87,22 @@ class LocalExecutor:
 
 
 def plan(pipe: Pipeline, *, commands: CommandTable, only: str | None = None,
-         start: str | None = None, force: bool = False) -> list[StageResult]:
+         start: str | None = None, force: bool = False, targets: list[str] | None = None) -> list[StageResult]:
     """What a run would do now: each stage marked cached or pending (nothing runs)."""
-    return _execute(pipe, only=only, start=start, force=force, commands=commands, dry=True)
+    return _Execution(pipe, commands, only, start, force, True, None, targets).all()
 
 
 def run(pipe: Pipeline, *, commands: CommandTable, only: str | None = None,
         start: str | None = None, force: bool = False,
         on_update: Callable[[list[StageResult]], None] | None = None,
-        executor: Executor | None = None) -> list[StageResult]:
+        executor: Executor | None = None, targets: list[str] | None = None) -> list[StageResult]:
     """Run the pipeline; returns one result per stage. Raises CorkitError naming a failed stage.
 
+    ``targets``: run only these stages (a matrix stage's name: all its cells) and what they need.
     ``executor``: where the stages run (default :class:`LocalExecutor`: here, in order). It
     connects before any stage starts, so an unreachable cluster fails before anything runs."""
     executor = executor or LocalExecutor()
-    execution = _Execution(pipe, commands, only, start, force, False, on_update)
+    execution = _Execution(pipe, commands, only, start, force, False, on_update, targets)
     executor.connect()
     executor.drive(execution)
     return list(execution.results.values())
@@ -110,16 +111,30 @@ def run(pipe: Pipeline, *, commands: CommandTable, only: str | None = None,
 class _Execution:
     """One pass over a pipeline's stages (a plan when ``dry``); each step is a method."""
 
-    def __init__(self, pipe: Pipeline, commands: CommandTable, only, start, force, dry, on_update):
+    def __init__(self, pipe: Pipeline, commands: CommandTable, only, start, force, dry, on_update,
+                 targets: list[str] | None = None):
         for sel in (only, start):
             if sel is not None and sel not in pipe.stages:
                 raise CorkitError(f"unknown stage '{sel}'; known: {', '.join(pipe.order)}")
+        if only and targets:
+            raise CorkitError("--only runs one stage, --target a stage and what it needs: use one of them")
         self.pipe, self.table, self.dry, self.on_update = pipe, commands, dry, on_update
         self.selected = [only] if only else pipe.order
+        if targets:
+            named = []
+            for t in targets:
+                hits = pipe.expand(t)
+                if not hits:
+                    groups = sorted({s.split("[")[0] for s in pipe.order})
+                    raise CorkitError(f"unknown --target '{t}'; known: {', '.join(groups)}")
+                named += hits
+            self.selected = pipe.upstream(named)
         if only and force:
             self.forced = {only}
         else:
             self.forced = set(pipe.order) if force else set(pipe.downstream(start)) if start else set()
+        if targets:
+            self.forced &= set(self.selected)
         self.state = State(pipe.root)
         self.results = {n: StageResult(n, pipe.stages[n].command) for n in pipe.order}
         self.outputs: dict[str, str | None] = {n: e.get("output") for n, e in self.state.stages.items()}
@@ -245,6 +260,3 @@ def worker_argv(table: CommandTable, job: Job) -> tuple[list[str], str]:
         return job.argv, f"output of a worker that died moved to {moved}"
     return job.argv, ""
 
-
-def _execute(pipe, *, only, start, force, commands, dry=False, on_update=None) -> list[StageResult]:
-    return _Execution(pipe, commands, only, start, force, dry, on_update).all()

@@ -16,8 +16,10 @@ _RESERVED = {"command", "needs", "args", "matrix"}
 
 
 def load(path: str | Path, *, commands: CommandTable, scale: float = 1.0,
-         overrides: Iterable[str] = ()) -> Pipeline:
-    """Parse, substitute, validate and order a pipeline file. Raises CorkitError on any problem."""
+         overrides: Iterable[str] = (), variables: dict[str, str] | None = None) -> Pipeline:
+    """Parse, substitute, validate and order a pipeline file. Raises CorkitError on any problem.
+
+    ``variables``: ``--var NAME=VALUE`` values replacing entries of the file's ``[vars]``."""
     path = Path(path)
     if not path.is_file():
         raise CorkitError(f"pipeline file '{path}' not found")
@@ -33,7 +35,11 @@ def load(path: str | Path, *, commands: CommandTable, scale: float = 1.0,
     raw_vars = doc.get("vars", {})
     if not isinstance(raw_vars, dict):
         raise CorkitError(f"{path}: 'vars' must be a table ([vars] with NAME = value lines)")
-    variables = {"name": name, **{k: str(v) for k, v in raw_vars.items()}}
+    given = dict(variables or {})
+    for k in given:
+        if k not in raw_vars:
+            raise CorkitError(f"--var {k}: {path} has no such variable; known: {', '.join(sorted(raw_vars)) or 'none'}")
+    variables = {"name": name, **{k: str(v) for k, v in raw_vars.items()}, **{k: str(v) for k, v in given.items()}}
     variables["root"] = _substitute(str(head.get("root", f".corkit/{name}")), variables, f"{path}: root")
     unknown_top = set(doc) - {"pipeline", "stages", "vars"}
     if unknown_top:

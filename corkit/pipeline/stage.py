@@ -40,6 +40,21 @@ class Pipeline:
     stages: dict[str, Stage]  # in file order
     order: list[str]  # dependency order
 
+    def expand(self, name: str) -> list[str]:
+        """A stage name, or a matrix stage's name for all its expansions (``agent`` →
+        ``agent[seed=0]``, ``agent[seed=1]``, …); [] when it names none."""
+        if name in self.stages:
+            return [name]
+        return [s for s in self.order if s.startswith(f"{name}[")]
+
+    def upstream(self, names: list[str]) -> list[str]:
+        """``names`` and every stage they depend on (transitively), in run order."""
+        hit = set(names)
+        for s in reversed(self.order):
+            if s in hit:
+                hit.update(self.stages[s].needs)
+        return [s for s in self.order if s in hit]
+
     def downstream(self, name: str) -> list[str]:
         """``name`` and every stage that depends on it, in run order."""
         hit = {name}
