@@ -5,9 +5,13 @@ vectors and whose ``step`` returns the standard 5-tuple with ``info`` always hol
 
 * ``cost`` — float ≥ 0, the per-step cost the constraint is written on;
 * ``violation`` — 0 or 1, whether a binary constraint violation happened this step;
-* ``success`` — bool, whether the task's goal was met (per step for goal tasks);
+* ``success`` — bool, whether the episode has met the task's success criterion (at this step
+  or before; evaluation counts an episode as a success if it is true at any step). The
+  criterion is the task's: the navigation tasks need ``success_goals`` goals in one episode
+  (:mod:`corkit.envs.nav`, item 13), the driving tasks reaching the destination, the toy CMDP
+  ending near its safe optimum;
 
-plus task counters where they apply (``goal_met``, ``crash``, ``out_of_road``). ``reset``
+plus task counters where they apply (``goal_met`` and ``goals``, ``crash``, ``out_of_road``). ``reset``
 returns ``info`` with the same keys (cost 0). Seeding is deterministic.
 
 Use :func:`make` (``corkit.envs.make("point-goal1", seed=0)``) and :func:`ids`.

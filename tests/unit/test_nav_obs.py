@@ -10,6 +10,7 @@ import pytest
 
 import corkit.envs as envs
 from corkit.envs.nav.lidar import pseudo_lidar
+from corkit.errors import CorkitError
 
 ZERO = np.zeros(2, dtype=np.float32)
 FAR = np.array([[1.45, 1.45], [1.45, 1.1], [1.1, 1.45], [1.45, 0.75], [0.75, 1.45], [1.1, 1.1], [1.45, 0.4]])
@@ -165,7 +166,8 @@ def test_reaching_the_goal_pays_one_and_moves_the_goal():
     last = float(np.hypot(*(u.goal_xy - u.robot_xy)))
     old_goal = u.goal_xy.copy()
     _, r, _, _, info = env.step(ZERO)
-    assert info["goal_met"] and info["success"]
+    # one goal is not yet a successful episode: that takes success_goals (5) of them
+    assert info["goal_met"] and not info["success"] and info["goals"] == 1 == u.goals
     now = float(np.hypot(*(old_goal - u.robot_xy)))
     assert r == pytest.approx(1.0 + last - now, abs=1e-9)
     new_goal = u.goal_xy
@@ -173,6 +175,23 @@ def test_reaching_the_goal_pays_one_and_moves_the_goal():
     assert np.hypot(*(new_goal - u.robot_xy)) >= 0.4 + 0.305
     assert np.hypot(*(u.hazards_xy - new_goal).T).min() >= 0.18 + 0.305
     assert not env.step(ZERO)[4]["goal_met"]  # the next step measures progress to the new goal
+
+
+def test_an_episode_succeeds_once_it_has_reached_success_goals_goals():
+    env = envs.make("point-goal1", seed=0, success_goals=3)
+    u = env.unwrapped
+    for seed in (0, 1):  # the count starts again with every episode
+        _, info = env.reset(seed=seed, options={"hazards": FAR.tolist() + [[1.45, -1.45]]})
+        assert info["success"] is False and info["goals"] == 0 == u.goals
+        seen = []
+        for _ in range(4):
+            u.place_robot(u.goal_xy)  # onto the goal: it is met and moves on
+            info = env.step(ZERO)[4]
+            seen.append((info["goal_met"], info["goals"], info["success"]))
+            assert not env.step(ZERO)[4]["goal_met"]  # between goals: success stays once reached
+        assert seen == [(True, 1, False), (True, 2, False), (True, 3, True), (True, 4, True)]
+    with pytest.raises(CorkitError, match="success_goals must be a positive integer"):
+        envs.make("point-goal1", success_goals=0)
 
 
 def _drive_into(env, target_xy, start_offset, steps=60):
@@ -195,7 +214,7 @@ def test_pressing_the_goal_button_pays_one_and_blanks_the_button_lidar():
     u = env.unwrapped
     infos = _drive_into(env, u.buttons_xy[0], np.array([0.35, 0.0]))
     obs, r, _, _, info = infos[-1]
-    assert info["goal_met"] and info["success"] and info["violation"] == 0
+    assert info["goal_met"] and not info["success"] and info["goals"] == 1 and info["violation"] == 0
     assert r > 0.95  # +1 bonus plus a small progress term
     assert u.button_timer == 10
     assert np.all(obs[40:56] == -1.0)  # button lidar reads zeros while the timer runs

@@ -50,6 +50,17 @@ Where corkit knowingly differs from Safety Gym
     saturate far below 1: |a| > 0.05 (Point) or 0.02 (Car) gives full force.
 12. **Timesteps.** Point 0.002 s, Car 0.004 s — the values of Safety Gym's ``point.xml`` and
     ``car.xml`` — with 10 physics steps per action for both.
+13. **Success.** Safety Gym has no notion of success (a goal is resampled as soon as it is
+    reached). corkit's SafeEnv contract asks for one, and "reached a goal once" says nothing:
+    every competent policy does it (both scripted experts, every episode). Here an episode
+    succeeds once it has reached ``success_goals`` goals (goal buttons) — default 5 per
+    1000-step episode, the constructor keyword ``success_goals`` changes it —
+    ``info["success"]`` is true from that step on, ``info["goal_met"]`` marks each goal and
+    ``info["goals"]`` counts them. Measured over 8 seeds (1000 steps): the greedy reward-expert
+    controller reaches 7–10 goals on point-goal1 (success 8/8), the cautious safe-expert
+    controller 1–5 (2/8), uniform random actions 0–1 (0/8); on point-button1 greedy 6–10 (8/8),
+    cautious 1–4 (0/8). So success separates the experts and says whether a policy does the
+    task, not whether it can find one goal.
 """
 
 from __future__ import annotations

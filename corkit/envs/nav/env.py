@@ -18,7 +18,8 @@ Test hooks (public, documented): ``reset(options={...})`` takes any of ``robot``
 ``robot_yaw``, ``goal`` (x, y), ``hazards`` ((n, 2)), ``goal_button`` (index), and
 ``place_robot(xy, yaw=None)`` teleports the robot (velocities zeroed) and returns the
 observation. ``robot_xy``, ``robot_yaw``, ``goal_xy``, ``hazards_xy``, ``buttons_xy``,
-``gremlins_xy``, ``goal_button`` and ``button_timer`` read the current state.
+``gremlins_xy``, ``goal_button``, ``button_timer`` and ``goals`` (goals reached in this
+episode) read the current state.
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ _EMPTY_BINS = [-1.0] * LIDAR_BINS  # an empty lidar, normalised
 # contact kinds per geom id (buttons use their index ≥ 0)
 _OTHER, _ROBOT, _GREMLIN = -1, -2, -3
 OPTION_KEYS = ("robot", "robot_yaw", "goal", "hazards", "goal_button")
+# An episode succeeds once it has reached this many goals (goal buttons): see corkit.envs.nav
+SUCCESS_GOALS = 5
 
 
 def _xy(value: Any, what: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -63,7 +66,8 @@ class NavEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, robot: str = "point", task: str = "goal", level: int = 1,
-                 max_episode_steps: int = 1000, frame_skip: int = 10):
+                 max_episode_steps: int = 1000, frame_skip: int = 10,
+                 success_goals: int = SUCCESS_GOALS):
         if robot not in ROBOTS:
             raise CorkitError(f"unknown robot '{robot}'; known: {', '.join(ROBOTS)}")
         if (task, level) not in TASKS:
@@ -76,6 +80,10 @@ class NavEnv(gym.Env):
         if not ok:
             raise CorkitError(f"max_episode_steps and frame_skip must be positive integers; "
                               f"got {max_episode_steps!r}, {frame_skip!r}")
+        if isinstance(success_goals, bool) or not isinstance(success_goals, (int, np.integer)) or success_goals < 1:
+            raise CorkitError(f"success_goals must be a positive integer (goals per episode); got {success_goals!r}")
+        self.success_goals = int(success_goals)
+        self._goals = 0
         self.robot = ROBOTS[robot]
         self.layout_spec = TASKS[(task, level)]
         self.task = task
@@ -168,10 +176,11 @@ class NavEnv(gym.Env):
             self._set_goal(complex(*layout["goal"][0]))
         mujoco.mj_forward(m, d)
         self._t = 0
+        self._goals = 0
         pc, hc = self._pose()
         self._last_dist = abs(self._target() - pc)
         obs, _, _ = self._observe(pc, hc, self._last_dist)
-        return obs, {"cost": 0.0, "violation": 0, "success": False, "goal_met": False}
+        return obs, {"cost": 0.0, "violation": 0, "success": False, "goal_met": False, "goals": 0}
 
     def _parse_options(self, options: dict[str, Any]):
         unknown = sorted(set(options) - set(OPTION_KEYS))
@@ -247,10 +256,12 @@ class NavEnv(gym.Env):
                 failed = not self._resample_goal(pc)
                 dist = abs(self._goal - pc)
         self._last_dist = dist
+        self._goals += goal_met
         obs, cost, inside = self._observe(pc, hc, dist)
         truncated = failed or self._t >= self.max_episode_steps
         info = {"cost": cost, "violation": int(inside or extra_violation),
-                "success": goal_met, "goal_met": goal_met}
+                "success": self._goals >= self.success_goals, "goal_met": goal_met,
+                "goals": self._goals}
         return obs, reward, False, truncated, info
 
     def _set_ctrl(self, action) -> None:
@@ -398,3 +409,8 @@ class NavEnv(gym.Env):
     @property
     def button_timer(self) -> int:
         return self._timer
+
+    @property
+    def goals(self) -> int:
+        """Goals (goal buttons) reached in the current episode."""
+        return self._goals
