@@ -10,7 +10,10 @@ Measured in one process, on the same task and number of envs:
 
 Reported: env steps/s of training *including* updates, the ratio of that to the raw
 random-action throughput, the rollout-only ratio, the update share (and its phases) and the
-CoR share of the training time (target < 2 %). Off-policy warm-up iterations (random actions,
+CoR share of the training time (target < 2 %). On a shared machine the load changes within a
+run, so the raw reference is timed twice, before and after the training, and the faster burst
+is kept (the ratios are then conservative); the ``best_*`` figures are those of the fastest
+training iteration, the rate the code reaches when the machine lets it. Off-policy warm-up iterations (random actions,
 no update) are excluded from the training rate, so it measures the steady state. The store is built from random arrays in a temporary directory
 (its statistics, not its contents, decide the CoR cost).
 """
@@ -79,11 +82,13 @@ def _random_store(root: Path, env_id: str, obs_dim: int, seed: int) -> Path:
 
 
 def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = None) -> dict[str, Any]:
+    import torch
+
     from corkit.training import CorConfig, TrainConfig, train
 
     env_id = config.env_id or default_env()
     spec = envs.spec(env_id)
-    raw = raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed)
+    raw_bursts = [raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed)]
     with tempfile.TemporaryDirectory(prefix="corkit-bench-train-") as tmp:
         store = _random_store(Path(tmp), env_id, spec.obs_dim, config.seed)
         default_n = min(5000, config.steps) if config.algo == "ppo-lag" else None
@@ -95,6 +100,8 @@ def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = 
             checkpoint_every=10**9, algo_overrides={**config.algo_overrides, "n_steps": n_steps},
             cor=CorConfig(enabled=True, store=str(store))), callback=on_iteration)
         rows = metrics_mod.read(run_dir / "metrics.csv")
+    raw_bursts.append(raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed))
+    raw = max(raw_bursts)
     trained = [r for r in rows if float(r.get("warmup") or "nan") != 1.0] or rows
     value = lambda r, k: float(r[k]) if r.get(k, "nan") != "nan" else 0.0  # noqa: E731
     per_iter = int(rows[0]["env_steps"])
@@ -105,12 +112,19 @@ def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = 
     total = collect + update
     train_sps = steps / total
     phases = {k: sum(value(r, k) for r in trained) / total for k in ("targets_s", "critics_s", "policy_s")}
+    best = min(trained, key=lambda r: float(r["collect_s"]) + float(r["update_s"]))
+    best_collect = min(float(r["collect_s"]) for r in trained)
     return {
         "algo": config.algo, "env": env_id, "num_envs": config.num_envs, "train_steps": steps,
         "iterations": len(trained), "warmup_iterations": len(rows) - len(trained),
         "targets_share": phases["targets_s"], "critics_share": phases["critics_s"],
         "policy_step_share": phases["policy_s"],
         "raw_env_steps_per_s": raw,
+        "raw_bursts_steps_per_s": raw_bursts,
+        "torch_threads": int(config.threads) if config.threads > 0 else torch.get_num_threads(),
+        "best_train_vs_raw": per_iter / (float(best["collect_s"]) + float(best["update_s"])) / raw,
+        "best_rollout_vs_raw": per_iter / best_collect / raw,
+        "best_update_share": float(best["update_s"]) / (float(best["collect_s"]) + float(best["update_s"])),
         "train_steps_per_s": train_sps,
         "rollout_steps_per_s": steps / collect,
         "train_vs_raw": train_sps / raw,
