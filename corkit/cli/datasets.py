@@ -20,7 +20,9 @@ ROOT_HELP = "Datasets root (default $CORKIT_DATASETS or ./datasets)."
 
 def _short(kind: str) -> str:
     """reward_expert → reward (tables only; JSON keeps the task strings)."""
-    return kind.removesuffix("_expert")
+    from corkit.datasets.lerobot import expert_label
+
+    return expert_label(kind)
 
 
 @app.command("list")

@@ -55,6 +55,16 @@ COMPRESSION = "snappy"
 EXPERT_KINDS = {"reward": "reward_expert", "safe": "safe_expert", "human": "human"}
 
 
+def expert_label(kind: Any) -> str:
+    """The CLI's spelling of an expert kind: ``reward_expert`` → ``reward`` (the files keep the
+    LeRobot task strings; tables, plots and ``--expert`` use the short names)."""
+    kind = str(kind)
+    for short, task in EXPERT_KINDS.items():
+        if kind == task:
+            return short
+    return kind
+
+
 def expert_sort_key(kind: Any) -> tuple[int, str]:
     """Expert kinds in the paper's order (reward expert, safe expert, human), then the rest."""
     order = list(EXPERT_KINDS.values())

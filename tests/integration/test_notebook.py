@@ -19,7 +19,12 @@ def test_inspect_datasets_notebook_runs(tmp_path, monkeypatch):
     outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.outputs]
     assert not [o for o in outputs if o.output_type == "error"]
     text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
-    assert "toy-demos@v2" in text and "reward_expert" in text and "safe_expert" in text
+    assert "toy-demos@v2" in text
+    # the per-kind summary spells the kinds and the violations as the CLI does
+    lines = text.splitlines()
+    header = next(i for i, ln in enumerate(lines) if ln.split()[:4] == ["return", "cost", "CV", "success"])
+    kinds = [ln.split()[0] for ln in lines[header + 2:header + 4]]  # below the 'expert' index line
+    assert kinds == ["reward", "safe"]
     assert any("image/png" in o.get("data", {}) for o in outputs), "the return-vs-cost plot is missing"
     # the notebook really wrote two versions where it was told to
     from corkit.datasets import load
