@@ -6,10 +6,19 @@ counters, the RNG states (torch, numpy's global MT19937, Python's ``random``), t
 ``config.toml`` text and what ``load_policy`` needs to rebuild the policy alone. It is
 written to a temporary file in the same directory, fsynced and renamed, so a ``kill -9``
 leaves either the old or the new file, never half of one; the newest ``keep`` are kept.
+
+Integrity: the dict carries ``digest``, the sha256 of its own content (every tensor's dtype,
+shape and bytes, every number and string, in key order; the wall-clock ``trainer.time_s``
+left out so that identical seeded runs have identical digests; :func:`digest`), checked on
+loading.
+A flipped or truncated byte therefore gives a one-line :class:`CorkitError`, never a policy
+with silently different weights — whether or not torch's zip reader notices the damage.
+Checkpoints written before the digest existed load unchecked.
 """
 
 from __future__ import annotations
 
+import hashlib
 import random
 import re
 from pathlib import Path
@@ -57,11 +66,49 @@ def restore_rng(state: dict[str, Any]) -> None:
     random.setstate((p["version"], tuple(int(v) for v in p["state"].tolist()), None))
 
 
+# Left out of the digest: the wall-clock time, so that two identical seeded runs have identical
+# digests (the pipeline fingerprints a run by its checkpoints' content without it).
+_UNDIGESTED = (("trainer", "time_s"),)
+
+
+def _feed(h: "hashlib._Hash", obj: Any, path: tuple = ()) -> None:
+    """Hash ``obj`` (tensors, numbers, strings, None, lists, tuples, dicts) unambiguously."""
+    if path in _UNDIGESTED:
+        return
+    if isinstance(obj, torch.Tensor):
+        t = obj.detach().cpu().contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)}:".encode())
+        if t.numel():
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    elif isinstance(obj, dict):
+        h.update(f"D{len(obj)}:".encode())
+        for key in sorted(obj, key=repr):
+            _feed(h, key)
+            _feed(h, obj[key], path + (key,))
+    elif isinstance(obj, (list, tuple)):
+        h.update(f"{'L' if isinstance(obj, list) else 'U'}{len(obj)}:".encode())
+        for v in obj:
+            _feed(h, v, path + ("[]",))
+    elif obj is None or isinstance(obj, (bool, int, float, str)):
+        h.update(f"{type(obj).__name__}:{obj!r};".encode())
+    else:
+        raise TypeError(f"a checkpoint holds tensors and plain values, not {type(obj).__name__}")
+
+
+def digest(payload: dict[str, Any]) -> str:
+    """sha256 of a checkpoint dict's content, its ``digest`` entry left out."""
+    h = hashlib.sha256()
+    _feed(h, {k: v for k, v in payload.items() if k != "digest"})
+    return h.hexdigest()
+
+
 def save(run_dir: Path, iteration: int, payload: dict[str, Any], keep: int = 3) -> Path:
     path = checkpoint_path(run_dir, iteration)
     path.parent.mkdir(parents=True, exist_ok=True)
+    data = {"format": FORMAT, "version": VERSION, **payload}
+    data["digest"] = digest(data)
     with fsio.atomic_open(path, "wb") as fh:
-        torch.save({"format": FORMAT, "version": VERSION, **payload}, fh)
+        torch.save(data, fh)
     for _, old in list_checkpoints(run_dir)[:-max(int(keep), 1)]:
         old.unlink(missing_ok=True)
     return path
@@ -79,10 +126,19 @@ def load(path: Path) -> dict[str, Any]:
         raise CorkitError(f"checkpoint '{path}' is corrupt or not a corkit checkpoint "
                           f"({type(exc).__name__}); "
                           f"delete it to fall back to an earlier one") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
+    if not isinstance(data, dict) or not isinstance(data.get("format"), str) or data["format"] != FORMAT:
         raise CorkitError(f"'{path}' is not a corkit training checkpoint")
-    if int(data.get("version", -1)) != VERSION:
-        raise CorkitError(f"checkpoint '{path}' has format version {data.get('version')}; "
+    if "digest" in data:
+        try:
+            ok = digest(data) == data["digest"]
+        except TypeError:
+            ok = False
+        if not ok:
+            raise CorkitError(f"checkpoint '{path}' is corrupt (its content does not match its digest); "
+                              f"delete it to fall back to an earlier one")
+    version = data.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version != VERSION:
+        raise CorkitError(f"checkpoint '{path}' has format version {data.get('version')!r}; "
                           f"this corkit reads version {VERSION}")
     return data
 
