@@ -8,8 +8,10 @@ last step, which corkit keeps per episode (``final_observation``).
 
 What DSRL has no place for lives in a ``corkit`` group so that the round trip is exact:
 ``corkit/violations`` (N,) and ``corkit/episodes/<column>`` (per-episode expert, seed, controller,
-policy id/hash, success, …), with file attributes ``format``, ``env_id``, ``fps``, ``source_ref``
-and ``source_content_hash``. A DSRL file without that group imports too: episodes are split at
+policy id/hash, success, …), with file attributes ``format``, ``env_id``, ``fps``, ``source_ref``,
+``source_content_hash`` and ``content_sha256``: the sha256 of every array the file holds (name,
+dtype, shape, bytes; :func:`arrays_sha256`). Importing a file that records it checks it, so a
+damaged corkit export is refused instead of imported with different numbers. A DSRL file without that group imports too: episodes are split at
 terminals, timeouts and wherever ``next_observations[t] != observations[t+1]``; violations are
 taken as ``cost > 0``; ``--env`` and ``--expert`` must then be given.
 """
@@ -59,6 +61,31 @@ def to_arrays(ds: Dataset) -> dict[str, np.ndarray]:
     }
 
 
+def arrays_sha256(arrays: dict[str, np.ndarray]) -> str:
+    """sha256 over the arrays in key order: name, dtype, shape and bytes of each."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for key in sorted(arrays):
+        a = np.ascontiguousarray(arrays[key])
+        if a.dtype.kind == "O":  # variable-length strings: their UTF-8 bytes, NUL-separated
+            data = b"\0".join(v if isinstance(v, bytes) else str(v).encode() for v in a.reshape(-1))
+            h.update(f"{key}|str|{a.shape}|".encode() + data)
+        else:
+            h.update(f"{key}|{a.dtype.str}|{a.shape}|".encode() + a.tobytes())
+    return h.hexdigest()
+
+
+def _file_arrays(arrays: dict[str, np.ndarray], episodes: dict[str, np.ndarray] | None) -> dict[str, np.ndarray]:
+    """Every array of a file under its HDF5 path, as hashed by :func:`arrays_sha256`."""
+    out = {k: arrays[k] for k in DSRL_KEYS}
+    if "violations" in arrays:
+        out["corkit/violations"] = arrays["violations"]
+    for k, v in (episodes or {}).items():
+        out[f"corkit/episodes/{k}"] = v
+    return out
+
+
 def export_hdf5(ds: Dataset, out: str | os.PathLike) -> Path:
     """Write ``ds`` to ``out`` (atomically: a temporary file in the same folder, then rename)."""
     out = Path(out)
@@ -92,9 +119,15 @@ def _write_hdf5(path: Path, ds: Dataset, arrays: dict[str, np.ndarray]) -> None:
             else:
                 ge.create_dataset(col, data=values.astype(np.int64 if kind == "int" else bool))
         ge.create_dataset("length", data=eps["length"].to_numpy().astype(np.int64))
+        f.flush()
+        # hash what a reader will get back (strings come back as bytes)
+        written = {k: np.asarray(f[k][()]) for k in DSRL_KEYS}
+        written["violations"] = np.asarray(f["corkit/violations"][()])
+        episodes = {k: np.asarray(ge[k][()]) for k in ge}
         f.attrs.update({"format": FORMAT, "env_id": ds.env_id, "fps": ds.fps,
                         "source_ref": ds.ref, "source_content_hash": ds.content_hash,
-                        "tasks": list(ds.tasks)})
+                        "tasks": list(ds.tasks),
+                        "content_sha256": arrays_sha256(_file_arrays(written, episodes))})
 
 
 def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None, dict[str, Any]]:
@@ -116,8 +149,18 @@ def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | No
             if "corkit/episodes" in f:
                 episodes = {k: np.asarray(f["corkit/episodes"][k][()]) for k in f["corkit/episodes"]}
             attrs = {k: f.attrs[k] for k in f.attrs}
-        except (OSError, ValueError, KeyError) as exc:
-            raise CorkitError(f"{path} is corrupt or truncated ({str(exc).splitlines()[0]})") from None
+        except Exception as exc:  # noqa: BLE001 - h5py raises many types for a damaged file
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise CorkitError(f"{path} is corrupt or truncated ({first})") from None
+    recorded = attrs.get("content_sha256")
+    if recorded is not None:
+        recorded = recorded.decode() if isinstance(recorded, bytes) else str(recorded)
+        if arrays_sha256(_file_arrays(arrays, episodes)) != recorded:
+            raise CorkitError(f"{path} is corrupt: its arrays do not match the content_sha256 the "
+                              f"export recorded; export the dataset again")
+    for k, v in {**arrays, **(episodes or {})}.items():
+        if v.ndim < 1:
+            raise CorkitError(f"{path}: '{k}' is a scalar, not one value per row")
     return arrays, episodes, attrs
 
 
@@ -143,7 +186,10 @@ def import_hdf5(path: str | os.PathLike, dataset: str, *, root: str | os.PathLik
     if not path.is_file():
         raise CorkitError(f"no such file: {path}")
     a, meta, attrs = _read(path)
-    env_id = env_id or (str(attrs["env_id"]) if "env_id" in attrs else None)
+    recorded_env = attrs.get("env_id")
+    if isinstance(recorded_env, bytes):
+        recorded_env = recorded_env.decode("utf-8", "replace")
+    env_id = env_id or (str(recorded_env) if recorded_env is not None else None)
     if not env_id:
         raise CorkitError(f"{path} does not say which env it comes from; pass --env ID")
     env_spec = spec(env_id)
@@ -161,14 +207,26 @@ def import_hdf5(path: str | os.PathLike, dataset: str, *, root: str | os.PathLik
     ends = _boundaries(a)
     starts = np.concatenate([[0], ends[:-1] + 1])
     if meta is not None and len(meta.get("length", [])) != len(ends):
-        raise CorkitError(f"{path}: its corkit/episodes metadata lists {len(meta['length'])} episodes "
+        raise CorkitError(f"{path}: its corkit/episodes metadata lists {len(meta.get('length', []))} episodes "
                           f"but terminals/timeouts split it into {len(ends)}")
+    if meta is not None:
+        short = [k for k, v in meta.items() if len(v) != len(ends)]
+        if short:
+            raise CorkitError(f"{path}: corkit/episodes/{short[0]} has {len(meta[short[0]])} entries for "
+                              f"{len(ends)} episodes")
+    if "violations" in a and len(a["violations"]) != n:
+        raise CorkitError(f"{path}: 'corkit/violations' has {len(a['violations'])} rows, observations have {n}")
     if meta is None and expert is None:
         raise CorkitError(f"{path} has no corkit metadata; pass --expert reward|safe|human")
     violations = a.get("violations")
     if violations is None:
         violations = (a["costs"] > 0).astype(np.int64)  # DSRL's costs are the violation signal
-    fps = int(fps or attrs.get("fps", 10))
+    try:
+        fps = int(fps or attrs.get("fps", 10))
+    except (TypeError, ValueError):
+        raise CorkitError(f"{path}: attribute fps {attrs.get('fps')!r} is not a number") from None
+    if fps < 1:
+        raise CorkitError(f"{path}: attribute fps must be at least 1 (got {fps})")
 
     def field(col: str, i: int, default):
         if meta is None or col not in meta:

@@ -114,6 +114,11 @@ def test_bad_files_are_one_line_errors_and_write_nothing(toy, tmp_path, monkeypa
         import_hdf5(tmp_path / "missing.h5", "x", root=tmp_path, env_id="toy-cmdp")
     with h5py.File(good, "r+") as f:
         f["rewards"][1] = np.nan
+    # corkit's own export records the sha256 of its arrays: an edited value is refused as such
+    with pytest.raises(CorkitError, match=r"toy.h5 is corrupt: its arrays do not match the content_sha256"):
+        import_hdf5(good, "x", root=tmp_path)
+    with h5py.File(good, "r+") as f:
+        del f.attrs["content_sha256"]  # from here on: a file from elsewhere, without a hash
     with pytest.raises(CorkitError, match=r"episode 0 of toy.h5 .*next.reward is nan at frame 1"):
         import_hdf5(good, "x", root=tmp_path)
     with h5py.File(good, "r+") as f:
