@@ -40,6 +40,9 @@ from corkit.store.stats import NORMALIZE, CorStats, SetStats, merge_all
 from corkit.store.store import Store, _check_hash, open_store
 
 REPORT_SCHEMA = "corkit-fit/2"
+# wall-clock measurements inside stats.json (kernel info, each separation entry): everything else
+# in it is a function of the store's content and the fit options (the classifier is seeded)
+TIMING_KEYS = ("fit_seconds", "states_per_s")
 SPEED_SAMPLE = 2000            # states timed through the fitted kernel (reported as states_per_s)
 SLOW_STATES_PER_S = 10_000     # below: a PPO-Lag iteration of 5000 steps spends > ~5 % in CoR
 KERNEL_FILE_GLOBS = ("knn-*.faiss", "classifier-*.pt")
