@@ -76,8 +76,11 @@ def default_search(index: str, k: int, nprobe: int | None, ef_search: int | None
 
 
 def build_index(matrix: Any, space: Space, kind: str, rows: np.ndarray | None = None) -> Any:
-    """A faiss index over z of ``matrix[rows]`` (all rows when None), added chunk by chunk."""
+    """A faiss index over z of ``matrix[rows]`` (all rows when None), added chunk by chunk, on
+    :func:`corkit.cor.default_threads` threads (flat and IVF files are then reproducible; an HNSW
+    graph built on more than one thread is not, bit for bit)."""
     faiss = _faiss()
+    faiss.omp_set_num_threads(default_threads())
     n = matrix.shape[0] if rows is None else rows.size
     dim = matrix.shape[1]
     take = (lambda lo, hi: matrix[lo:hi]) if rows is None else (lambda lo, hi: matrix[rows[lo:hi]])
