@@ -1,21 +1,25 @@
-"""The learning-check script end to end on the toy CMDP: every run, the table, reuse, parallelism."""
+"""The learning checks as a pipeline (pipelines/learning-check.toml) end to end on the toy CMDP:
+every run, the experts' datasets and store, the report's tables, reuse, and the script that adds
+the sampled-action and training-cost columns."""
 
 from __future__ import annotations
 
 import importlib.util
 import json
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 import corkit.datasets
+from corkit import pipeline as pl
+from corkit.cli.pipeline import command_table
 from corkit.training import metrics as metrics_mod
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "learning_check.py"
-ROWS = [("trpo", "no"), ("trc", "no"), ("trc", "yes"), ("cpo", "no"), ("ppo-lag", "no"), ("ppo-lag", "yes")]
+REPO = Path(__file__).resolve().parents[2]
+SCRIPT = REPO / "benchmarks" / "learning_check.py"
+PIPELINE = REPO / "pipelines" / "learning-check.toml"
+PAPER_ROWS = ["TRPO", "TRC", "TRC+CoR", "CPO", "PPO-Lag", "PPO-Lag+CoR"]
 
 
 def _script():
@@ -25,124 +29,97 @@ def _script():
     return module
 
 
-def _table(text: str) -> dict[tuple[str, str], list[str]]:
+def _toy_vars(root: Path) -> dict[str, str]:
+    return {"env": "toy-cmdp", "nets": "hidden_sizes=[16, 16]", "batch": "400", "root": str(root)}
+
+
+def _toy(root: Path) -> list[str]:
+    """Every stage on the toy CMDP with 2000-step runs (the smoke command of the pipeline file)."""
+    return [a for k, v in _toy_vars(root).items() for a in ("--var", f"{k}={v}")] + ["--scale", "0.002"]
+
+
+def _rows(text: str) -> dict[str, list[str]]:
     rows = {}
     for line in text.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) == 10 and (cells[0], cells[1]) in ROWS:
-            rows[(cells[0], cells[1])] = cells[2:]
+        if len(cells) == 9 and cells[1].isdigit():
+            rows[cells[0]] = cells[1:]
     return rows
 
 
-def _args(out: Path, jobs: int) -> list[str]:
-    return ["--env", "toy-cmdp", "--steps", "2000", "--seeds", "0", "--tiny", "--eval-episodes", "2",
-            "--demo-episodes", "2", "--jobs", str(jobs), "--out", str(out)]
+def _section(text: str, target: str) -> str:
+    return text.split(f"## {target}")[1].split("\n## ")[0]
 
 
 @pytest.fixture(scope="module")
-def serial_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("lc") / "serial"
-    code = _script().main(_args(out, jobs=1))
-    return out, code
+def checked(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lc") / "lc"
+    code = _script().main([*_toy(root), "--target", "report-paper-batch", "--target", "report-d0204"])
+    return root, code
 
 
-def test_every_run_is_trained_and_tabled(serial_run):
-    out, code = serial_run
+def test_every_run_is_trained_and_tabled_by_corkit_report(checked):
+    root, code = checked
     assert code in (0, 1)  # 1: a check failed, which a 2000-step toy run may well do
-    rows = _table((out / "learning_check.md").read_text())
-    assert sorted(rows) == sorted(ROWS)
-    for algo, cor in ROWS:
-        run = out / f"{algo}{'-cor' if cor == 'yes' else ''}-s0"
-        last = metrics_mod.read(run / "metrics.csv")[-1]
-        assert int(last["env_steps"]) >= 2000
-        # One seed: each cell is the plain value; the total-CV cell is metrics.csv's last count.
-        assert rows[(algo, cor)][0] == "1"
-        assert rows[(algo, cor)][-1] == f"{float(last['total_violations']):.0f}"
-    assert (out / "store" / "stats.json").exists()
-    # The store went through corkit's pipeline: one dataset per expert run, then store build.
-    manifest = json.loads((out / "store" / "manifest.json").read_text())
-    refs = {name: [src["ref"] for src in entry["sources"]] for name, entry in manifest["sets"].items()}
-    assert refs == {"reward": ["reward-expert-trpo-s0@v1"], "safe": ["safe-expert-trc-s0@v1"]}
-    assert manifest["sets"]["reward"]["n_episodes"] == 2
-    assert corkit.datasets.load("safe-expert-trc-s0@v1", root=out / "datasets").num_episodes == 2
-    text = (out / "learning_check.md").read_text()
+    report = json.loads((root / "report-paper-batch/report.json").read_text())
+    rows = {r["label"]: r for r in report["tables"][0]["rows"]}
+    assert sorted(rows) == sorted(PAPER_ROWS)
+    text = (root / "learning_check.md").read_text()
+    table = _rows(_section(text, "report-paper-batch"))
+    assert sorted(table) == sorted(PAPER_ROWS)
+    for label, row in rows.items():
+        assert row["n"] == 3 and row["source"] == "eval"  # evaluated with the mean action, 3 seeds
+        totals = [float(metrics_mod.read(Path(run) / "metrics.csv")[-1]["total_violations"]) for run in row["runs"]]
+        assert row["total_cv"]["mean"] == pytest.approx(sum(totals) / 3)
+        for run in row["runs"]:
+            assert int(metrics_mod.read(Path(run) / "metrics.csv")[-1]["env_steps"]) >= 2000
+            sampled = json.loads((Path(run) / "eval-sampled.json").read_text())
+            assert sampled["deterministic"] is False and json.loads((Path(run) / "eval.json").read_text())[
+                "deterministic"] is True
     assert re.search(r"\| TRPO return clearly positive \(> 1\) \| (yes|NO) \|", text)
 
 
-def test_table_only_tabulates_the_finished_runs_and_names_the_rest(serial_run, tmp_path):
-    out, _ = serial_run
-    full = _table((out / "learning_check.md").read_text())
-    md = tmp_path / "partial.md"
-    # Seed 1 was never trained: a table over seeds 0 and 1 holds seed 0's runs and lists seed 1's.
-    args = _args(out, jobs=1)
-    args[args.index("--seeds") + 1:args.index("--seeds") + 2] = ["0", "1"]
-    _script().main([*args, "--table-only", "--markdown", str(md)])
-    text = md.read_text()
-    assert _table(text) == full
-    assert "Not finished, so not in the table: trpo-s1, trc-s1, cpo-s1, ppo-lag-s1, ppo-lag-cor-s1, trc-cor-s1." in text
-    assert "Evaluation time:" in text
+def test_the_store_comes_from_the_trained_experts_through_datasets(checked):
+    root, _ = checked
+    manifest = json.loads((root / "store" / "manifest.json").read_text())
+    refs = {name: [src["ref"] for src in entry["sources"]] for name, entry in manifest["sets"].items()}
+    assert refs == {"reward": ["reward-expert-trpo-s0@v1"], "safe": ["safe-expert-trc-s0@v1"]}
+    assert corkit.datasets.load("safe-expert-trc-s0@v1", root=root / "datasets").num_episodes == 1
+    assert (root / "store" / "stats.json").exists()
+    config = (root / "trc-cor-s0" / "config.toml").read_text()
+    assert "enabled = true" in config and str(root / "store") in config
 
 
-def test_finished_runs_are_reused(serial_run):
-    out, _ = serial_run
-    checkpoints = sorted((out / "trc-s0" / "checkpoints").iterdir())
+def test_result_3_trains_trc_at_the_tighter_threshold_beside_result_1(checked):
+    root, _ = checked
+    assert "cost_limit = 0.0204" in (root / "d0204" / "trc-s0" / "config.toml").read_text()
+    assert "n_steps = 400" in (root / "n20k" / "trc-s0" / "config.toml").read_text()
+    labels = sorted(_rows(_section((root / "learning_check.md").read_text(), "report-d0204")))
+    assert labels == sorted(["TRC cost_limit=0.0204", "TRC cost_limit=0.25", "TRC+CoR cost_limit=0.25"])
+
+
+def test_a_second_run_reuses_everything(checked):
+    root, _ = checked
+    checkpoints = sorted((root / "trc-s0" / "checkpoints").iterdir())
     stamps = [p.stat().st_mtime_ns for p in checkpoints]
-    before = _table((out / "learning_check.md").read_text())
-    _script().main(_args(out, jobs=1))
-    assert [p.stat().st_mtime_ns for p in sorted((out / "trc-s0" / "checkpoints").iterdir())] == stamps
-    assert _table((out / "learning_check.md").read_text()) == before
+    before = (root / "learning_check.md").read_text()
+    commands = command_table()
+    pipe = pl.load(PIPELINE, commands=commands, scale=0.002, variables=_toy_vars(root))
+    plan = {r.name: r.status for r in pl.plan(pipe, commands=commands, targets=["report-paper-batch", "report-d0204"])}
+    assert set(plan.values()) <= {"cached", "skipped"} and "cached" in plan.values()
+    _script().main([*_toy(root), "--target", "report-paper-batch", "--target", "report-d0204"])
+    assert [p.stat().st_mtime_ns for p in sorted((root / "trc-s0" / "checkpoints").iterdir())] == stamps
+    assert (root / "learning_check.md").read_text() == before
 
 
-def test_parallel_jobs_give_the_serial_numbers(serial_run, tmp_path):
-    """Worker processes (spawned, as a user runs the script) reproduce the serial run exactly."""
-    out, _ = serial_run
-    done = subprocess.run([sys.executable, str(SCRIPT), *_args(tmp_path / "parallel", jobs=2)],
-                          capture_output=True, text=True, timeout=600, check=False)
-    assert done.returncode in (0, 1), done.stderr[-2000:]
-    assert _table((tmp_path / "parallel" / "learning_check.md").read_text()) == \
-        _table((out / "learning_check.md").read_text())
-
-
-def test_set_overrides_go_to_every_owner_or_to_the_named_algorithm():
-    lc = _script()
-    items = ["trc.n_steps=20000", "n_steps=4000", "risk=0.5"]
-    assert lc.overrides_for("trc", items) == {"n_steps": 20000, "risk": 0.5}  # the specific form wins
-    assert lc.overrides_for("cpo", items) == {"n_steps": 4000}                # risk is TRC's alone
-    with pytest.raises(SystemExit, match="no such hyperparameter for trc"):
-        lc.overrides_for("trc", ["trc.nsteps=1"])
-    with pytest.raises(SystemExit, match="the cost limit is --cost-limit"):
-        lc.overrides_for("trc", ["trc.cost_limit=0.02"])
-    with pytest.raises(SystemExit, match="unknown algorithm 'sac'"):
-        lc.main(["--set", "sac.n_steps=1", "--out", "/nonexistent/never-written"])
-
-
-def test_algos_restricts_the_check_and_its_cor_runs(serial_run, tmp_path):
-    out, _ = serial_run
-    sub = tmp_path / "sub"
-    args = _args(sub, jobs=1)
-    code = _script().main([*args, "--algos", "trc", "cpo", "trc-cor", "--store", str(out / "store")])
-    text = (sub / "learning_check.md").read_text()
-    assert sorted(_table(text)) == [("cpo", "no"), ("trc", "no"), ("trc", "yes")]
-    assert sorted(p.name for p in sub.iterdir() if p.is_dir()) == ["cpo-s0", "trc-cor-s0", "trc-s0"]
-    assert "| TRPO return clearly positive (> 1) | not run | — |" in text
-    # Exit status reflects only the checks that ran.
-    passed = [row.split("|")[2].strip() for row in text.splitlines() if row.startswith("| TRC evaluation")
-              or row.startswith("| CPO evaluation")]
-    assert code == (0 if passed == ["yes", "yes"] else 1)
-    # Same seed, config and store as the full check: the same numbers.
-    full = _table((out / "learning_check.md").read_text())
-    assert all(_table(text)[key] == full[key] for key in _table(text))
-
-
-def test_cor_runs_without_their_experts_need_a_store(tmp_path):
-    with pytest.raises(SystemExit, match="the CoR runs need a store: pass --store"):
-        _script().main([*_args(tmp_path / "x", jobs=1), "--algos", "trc", "trc-cor"])
-    assert not (tmp_path / "x").exists()  # refused before anything trained
-
-
-def test_a_single_variant_trained_at_another_cost_limit(tmp_path):
-    tight = tmp_path / "tight"
-    _script().main([*_args(tight, jobs=1), "--algos", "trc", "--cost-limit", "0.01"])
-    assert sorted(p.name for p in tight.iterdir() if p.is_dir()) == ["trc-s0"]
-    assert "cost_limit = 0.01" in (tight / "trc-s0" / "config.toml").read_text()
-    assert "per-step threshold d = 0.01" in (tight / "learning_check.md").read_text()
+def test_table_only_names_targets_not_run_and_a_bad_target_is_refused(checked, tmp_path, capsys):
+    root, _ = checked
+    md = tmp_path / "partial.md"
+    _script().main([*_toy(root), "--table-only", "--target", "report-paper-batch", "--target", "report-2m",
+                    "--markdown", str(md)])
+    text = md.read_text()
+    assert _rows(_section(text, "report-paper-batch")) == _rows(_section((root / "learning_check.md").read_text(),
+                                                                          "report-paper-batch"))
+    assert f"not run yet (no {root / 'report-2m' / 'report.json'})" in text
+    assert _script().main([*_toy(root), "--target", "agent"]) == 2
+    assert "is not a report stage" in capsys.readouterr().err
