@@ -18,7 +18,8 @@ import torch
 
 from corkit.algos import trust_region as tr
 from corkit.algos.buffers import Rollout, gae
-from corkit.algos.nets import GaussianPolicy, ObsNormalizer, PolicyChange, RolloutActor, ValueNet
+from corkit.algos.nets import (GaussianPolicy, ObsNormalizer, PolicyChange, RolloutActor, ValueNet,
+                              load_modules_state, modules_state)
 
 
 @dataclass
@@ -160,18 +161,10 @@ class OnPolicyAlgorithm:
 
     def state_dict(self) -> dict:
         """A deep copy (no tensor shared with the live networks or optimisers)."""
-        return copy.deepcopy({"nets": {k: m.state_dict() for k, m in self.nets.items()},
-                              "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
-                              "extra": self.extra_state()})
+        return {**modules_state(self.nets, self.optimizers), "extra": copy.deepcopy(self.extra_state())}
 
     def load_state_dict(self, state: dict) -> None:
-        missing = set(self.nets) - set(state["nets"])
-        if missing:
-            raise KeyError(f"state has no entry for {sorted(missing)}")
-        for k, m in self.nets.items():
-            m.load_state_dict(state["nets"][k])
-        for k, o in self.optimizers.items():
-            o.load_state_dict(state["optimizers"][k])
+        load_modules_state(self.nets, self.optimizers, state)
         self.load_extra_state(state.get("extra", {}))
 
 

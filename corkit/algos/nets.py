@@ -19,6 +19,8 @@
 
 from __future__ import annotations
 
+import copy
+
 from typing import Sequence
 
 import numpy as np
@@ -207,3 +209,21 @@ class RolloutActor:
                 h = torch.tanh(h)
             noise = torch.randn(h.shape, dtype=h.dtype)
         return h.numpy() + self.std * noise.numpy()
+
+
+def modules_state(nets: dict[str, nn.Module], optimizers: dict[str, torch.optim.Optimizer]) -> dict:
+    """``{"nets": …, "optimizers": …}`` as deep copies (no tensor shared with the live modules)."""
+    return copy.deepcopy({"nets": {k: m.state_dict() for k, m in nets.items()},
+                          "optimizers": {k: o.state_dict() for k, o in optimizers.items()}})
+
+
+def load_modules_state(nets: dict[str, nn.Module], optimizers: dict[str, torch.optim.Optimizer],
+                       state: dict) -> None:
+    """Load what :func:`modules_state` saved; KeyError naming the networks a state lacks."""
+    missing = set(nets) - set(state.get("nets", {}))
+    if missing:
+        raise KeyError(f"state has no entry for {sorted(missing)}")
+    for k, m in nets.items():
+        m.load_state_dict(state["nets"][k])
+    for k, o in optimizers.items():
+        o.load_state_dict(state["optimizers"][k])

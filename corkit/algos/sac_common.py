@@ -55,7 +55,7 @@ import torch
 from torch import nn
 
 from corkit.algos.buffers import Rollout
-from corkit.algos.nets import mlp
+from corkit.algos.nets import load_modules_state, mlp
 from corkit.algos.replay import SegmentReplay
 from corkit.algos.squashed import TanhGaussianPolicy, require  # require: a one-line CorkitError unless ok
 
@@ -439,13 +439,7 @@ class SACCore:
                 "episodes": self.episodes.state_dict(), "generator": self.generator.get_state()}
 
     def load_state_dict(self, state: dict) -> None:
-        missing = set(self.nets) - set(state["nets"])
-        if missing:
-            raise KeyError(f"state has no entry for {sorted(missing)}")
-        for k, m in self.nets.items():
-            m.load_state_dict(state["nets"][k])
-        for k, o in self.optimizers.items():
-            o.load_state_dict(state["optimizers"][k])
+        load_modules_state(self.nets, self.optimizers, state)
         self.temperature.load_state_dict(state["temperature"])
         self.experience.load_state_dict(state["experience"])
         self.episodes.load_state_dict(state["episodes"])

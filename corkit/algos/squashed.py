@@ -41,7 +41,7 @@ from torch import nn
 from corkit.algos import trust_region as tr
 from corkit.algos.buffers import Rollout
 from corkit.algos.imitation import Demonstrations, log_likelihood, squash_log_det
-from corkit.algos.nets import ObsNormalizer, gaussian_kl, mlp
+from corkit.algos.nets import ObsNormalizer, gaussian_kl, load_modules_state, mlp, modules_state
 from corkit.algos.replay import SegmentReplay
 from corkit.errors import CorkitError
 
@@ -358,22 +358,14 @@ class SquashedTrustRegion:
     def state_dict(self) -> dict:
         """Networks, optimisers, counters, the generator and the replay; tensors and numbers
         only (a deep copy), loadable with ``torch.load(weights_only=True)``."""
-        return copy.deepcopy({
-            "nets": {k: m.state_dict() for k, m in self.nets.items()},
-            "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+        return {**modules_state(self.nets, self.optimizers), **copy.deepcopy({
             "counters": {"steps_seen": self.steps_seen, "updates": self.updates},
             "generator": self.generator.get_state(),
             "replay": self.replay.state_dict() if self.replay is not None else {},
-        })
+        })}
 
     def load_state_dict(self, state: dict) -> None:
-        missing = set(self.nets) - set(state.get("nets", {}))
-        if missing:
-            raise KeyError(f"state has no entry for {sorted(missing)}")
-        for k, m in self.nets.items():
-            m.load_state_dict(state["nets"][k])
-        for k, o in self.optimizers.items():
-            o.load_state_dict(state["optimizers"][k])
+        load_modules_state(self.nets, self.optimizers, state)
         self.steps_seen = int(state["counters"]["steps_seen"])
         self.updates = int(state["counters"]["updates"])
         self.generator.set_state(state["generator"])
