@@ -36,6 +36,8 @@ class CorConfig:
     lambda_r: float = 0.1
     lambda_c: float = 0.01
     content_hash: str | None = None  # filled in when the run starts
+    stats_hash: str | None = None    # … and the fitted kernel's statistics (a refit changes CoR)
+    kernel: str | None = None        # … and which kernel that is (paper, knn, classifier)
     # a store built on another task (same observation size) is refused unless this is set
     allow_other_task: bool = False
 
@@ -120,7 +122,8 @@ class TrainConfig:
                        cor=CorConfig(enabled=bool(cor.get("enabled", False)), store=cor.get("store"),
                                      mode=cor.get("mode", "both"), lambda_r=float(cor.get("lambda_r", 0.1)),
                                      lambda_c=float(cor.get("lambda_c", 0.01)),
-                                     content_hash=cor.get("content_hash"),
+                                     content_hash=cor.get("content_hash"), stats_hash=cor.get("stats_hash"),
+                                     kernel=cor.get("kernel"),
                                      allow_other_task=bool(cor.get("allow_other_task_store", False))),
                        bc=BCConfig(dataset=bc.get("dataset"), weight=float(bc.get("weight", 0.1)),
                                    root=bc.get("root"), content_hash=bc.get("content_hash")))
@@ -272,6 +275,7 @@ def run_toml(config: TrainConfig, resolved_algo: Any, version: str) -> str:
                 "corkit_version": version},
         "algo": algo_table,
         "cor": {"enabled": config.cor.enabled, "store": config.cor.store, "content_hash": config.cor.content_hash,
+                "stats_hash": config.cor.stats_hash, "kernel": config.cor.kernel,
                 "mode": config.cor.mode, "lambda_r": float(config.cor.lambda_r),
                 "lambda_c": float(config.cor.lambda_c),
                 # recorded only when set: a resume keeps the override, other runs stay as they were

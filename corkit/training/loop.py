@@ -182,8 +182,11 @@ def _start(config: TrainConfig, acfg, collector: Collector, state: dict | None) 
         collector.shaper, store = open_shaper(
             config.cor.store, collector.obs_dim, config.env_id, config.cor.mode, config.cor.lambda_r,
             config.cor.lambda_c, expected_hash=config.cor.content_hash if state else None,
+            expected_stats_hash=config.cor.stats_hash if state else None,
             allow_other_task=config.cor.allow_other_task)
         config.cor.content_hash = store.content_hash
+        config.cor.stats_hash = getattr(store, "stats_hash", None)
+        config.cor.kernel = getattr(store, "kernel_name", None)
     algo = algos.get(config.algo)(collector.obs_dim, collector.act_dim, acfg)
     if config.bc.dataset is not None:
         _attach_demonstrations(config, algo, collector, resuming=state is not None)

@@ -65,6 +65,7 @@ class CorShaper:
 
 def open_shaper(store_path: str | None, obs_dim: int, env_id: str, mode: str, lambda_r: float,
                 lambda_c: float, expected_hash: str | None = None,
+                expected_stats_hash: str | None = None,
                 allow_other_task: bool = False) -> tuple[CorShaper, Any]:
     """Open and validate the store for training on ``env_id``; returns (shaper, store).
 
@@ -89,4 +90,9 @@ def open_shaper(store_path: str | None, obs_dim: int, env_id: str, mode: str, la
         raise CorkitError(f"store '{store_path}' changed since the run started (content hash "
                           f"{store.content_hash[:12]}… ≠ {expected_hash[:12]}…); resume with the original "
                           f"store or start a new run")
+    fitted = getattr(store, "stats_hash", None)
+    if expected_stats_hash is not None and fitted is not None and fitted != expected_stats_hash:
+        raise CorkitError(f"store '{store_path}' was refitted since the run started (its CoR statistics "
+                          f"changed: {fitted[:12]}… ≠ {expected_stats_hash[:12]}…); resume with the original "
+                          f"fit or start a new run")
     return CorShaper(store, mode, lambda_r, lambda_c), store
