@@ -94,11 +94,11 @@ def cor_bench(
 
 @app.command("datasets")
 def datasets_bench(
-    episodes: int = typer.Option(100, "--episodes", help="Episodes to write and read."),
-    length: int = typer.Option(1000, "--length", help="Frames per episode."),
-    obs_dim: int = typer.Option(40, "--obs-dim", help="State dimension."),
-    repeats: int = typer.Option(3, "--repeats", help="Timed runs (best is kept)."),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    episodes: Annotated[int, typer.Option("--episodes", help="Episodes to write and read.")] = 100,
+    length: Annotated[int, typer.Option("--length", help="Frames per episode.")] = 1000,
+    obs_dim: Annotated[int, typer.Option("--obs-dim", help="State dimension.")] = 40,
+    repeats: Annotated[int, typer.Option("--repeats", help="Timed runs (best is kept).")] = 3,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
     """Dataset write/read frames per second vs a plain pyarrow write_table/read_table of the same arrays."""
     from corkit.benchmarks.datasets import run
@@ -117,14 +117,14 @@ def datasets_bench(
 
 @app.command("eval")
 def eval_bench(
-    env: str = typer.Option(None, "--env", help="Task (default: point-goal1 if registered, else toy-cmdp)."),
-    episodes: int = typer.Option(8, "--episodes", "-n", help="Evaluation episodes."),
-    num_envs: int = typer.Option(8, "--num-envs", help="Envs stepped together by the evaluation."),
-    raw_episodes: int = typer.Option(4, "--raw-episodes", help="Random-action episodes of the reference."),
-    hidden: int = typer.Option(512, "--hidden", help="Hidden units per layer of the random-init policy."),
-    seed: int = typer.Option(0, "--seed"),
-    torch_threads: int = typer.Option(1, "--torch-threads", help="Torch threads during evaluation (0: torch's default)."),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    env: Annotated[str, typer.Option("--env", help="Task (default: point-goal1 if registered, else toy-cmdp).")] = None,
+    episodes: Annotated[int, typer.Option("--episodes", "-n", help="Evaluation episodes.")] = 8,
+    num_envs: Annotated[int, typer.Option("--num-envs", help="Envs stepped together by the evaluation.")] = 8,
+    raw_episodes: Annotated[int, typer.Option("--raw-episodes", help="Random-action episodes of the reference.")] = 4,
+    hidden: Annotated[int, typer.Option("--hidden", help="Hidden units per layer of the random-init policy.")] = 512,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    torch_threads: Annotated[int, typer.Option("--torch-threads", help="Torch threads during evaluation (0: torch's default).")] = 1,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
     """Vectorised eval steps/s vs the env's raw random-action steps/s, with a time breakdown."""
     from corkit.benchmarks.eval import EvalBenchConfig, run_eval_bench
@@ -155,16 +155,16 @@ def _threads(n: int) -> str:
 
 @app.command("train")
 def bench_train(
-    env: str = typer.Option(None, "--env", help="Task (default point-goal1, else toy-cmdp)."),
-    steps: int = typer.Option(10_000, "--steps", help="Training env steps (PPO-Lag, CoR on)."),
-    num_envs: int = typer.Option(1, "--num-envs", help="Envs stepped together."),
-    raw_steps: int = typer.Option(5_000, "--raw-steps", help="Random-action reference steps."),
-    hidden: int = typer.Option(512, "--hidden", help="Units of the two hidden layers (paper: 512)."),
-    threads: int = typer.Option(0, "--threads", help="torch threads (0: torch's default)."),
-    seed: int = typer.Option(0, "--seed"),
-    algo: str = typer.Option("ppo-lag", "--algo", help="Algorithm to train (sdac, offtrc: phases of the update too)."),
-    overrides: Optional[List[str]] = typer.Option(None, "--set", help="Algorithm hyperparameter KEY=VALUE (repeatable)."),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of the table."),
+    env: Annotated[str, typer.Option("--env", help="Task (default point-goal1, else toy-cmdp).")] = None,
+    steps: Annotated[int, typer.Option("--steps", help="Training env steps (PPO-Lag, CoR on).")] = 10_000,
+    num_envs: Annotated[int, typer.Option("--num-envs", help="Envs stepped together.")] = 1,
+    raw_steps: Annotated[int, typer.Option("--raw-steps", help="Random-action reference steps.")] = 5_000,
+    hidden: Annotated[int, typer.Option("--hidden", help="Units of the two hidden layers (paper: 512).")] = 512,
+    threads: Annotated[int, typer.Option("--threads", help="torch threads (0: torch's default).")] = 0,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    algo: Annotated[str, typer.Option("--algo", help="Algorithm to train (sdac, offtrc: phases of the update too).")] = "ppo-lag",
+    overrides: Annotated[Optional[List[str]], typer.Option("--set", help="Algorithm hyperparameter KEY=VALUE (repeatable).")] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of the table.")] = False,
 ) -> None:
     """Training steps/s with updates and CoR, vs the env's raw random-action steps/s."""
     from corkit import algos
@@ -201,13 +201,13 @@ def bench_train(
 
 @app.command("envs")
 def envs_bench(
-    steps: int = typer.Option(20_000, "--steps", min=1, help="Random-action steps per task (and per raw engine)."),
-    tasks: str = typer.Option("", "--tasks", help="Comma-separated task ids (default: every navigation task); "
-                              "jackal-goal, highway-safe, merge-safe get their own engine's reference."),
-    rounds: int = typer.Option(5, "--rounds", min=1, help="Interleaved rounds (all runs see the same load; best kept)."),
-    resets: int = typer.Option(20, "--resets", min=0, help="Resets timed on their own per task."),
-    seed: int = typer.Option(0, "--seed"),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    steps: Annotated[int, typer.Option("--steps", min=1, help="Random-action steps per task (and per raw engine).")] = 20_000,
+    tasks: Annotated[str, typer.Option("--tasks", help="Comma-separated task ids (default: every navigation task); "
+                              "jackal-goal, highway-safe, merge-safe get their own engine's reference.")] = "",
+    rounds: Annotated[int, typer.Option("--rounds", min=1, help="Interleaved rounds (all runs see the same load; best kept).")] = 5,
+    resets: Annotated[int, typer.Option("--resets", min=0, help="Resets timed on their own per task.")] = 20,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
     """Task steps/s including resets vs the raw engine: MuJoCo stepping the same robot (navigation),
     pybullet stepping plus one 136-ray batch (Jackal), highway-env's own step (driving)."""
