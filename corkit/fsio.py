@@ -21,6 +21,7 @@ A leaf module: it imports only :mod:`corkit.errors`.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import tempfile
@@ -149,6 +150,32 @@ def _reason(exc: OSError) -> str:
     return os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
 
 
+# An OSError with one of these errnos is the machine's state, not a bug: a full disk or quota,
+# a read-only or unwritable place. The CLI prints it as one line; every other OSError keeps
+# its traceback.
+USER_ERRNOS = {
+    errno.ENOSPC: "free some space or choose another location",
+    errno.EDQUOT: "free some space or choose another location",
+    errno.EFBIG: "choose another location",
+    errno.EROFS: "choose a writable location",
+    errno.EACCES: "check the permissions or choose another location",
+    errno.EPERM: "check the permissions or choose another location",
+}
+
+
+def os_error_line(exc: OSError) -> str | None:
+    """The one line for an OSError a user can fix (see :data:`USER_ERRNOS`), else None.
+
+    Every corkit write goes through this module (temporary file, then rename), so what was
+    saved before is intact, and the line says so."""
+    advice = USER_ERRNOS.get(exc.errno)
+    if advice is None:
+        return None
+    what = exc.strerror or os.strerror(exc.errno)
+    where = f"{exc.filename}: " if exc.filename is not None else ""
+    return f"{where}{what} ({errno.errorcode[exc.errno]}); files saved earlier are unchanged; {advice}"
+
+
 def check_output_file(path: str | os.PathLike, option: str) -> None:
     """Fail early (before any work) when ``path`` cannot be written as a file; creates nothing."""
     path = Path(path)
@@ -184,7 +211,8 @@ def write_result_text(path: str | os.PathLike, text: str) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         write_text(path, text)
     except OSError as exc:  # an unwritable place (or a full disk) is the user's to fix
-        raise CorkitError(f"cannot write {path} ({_reason(exc)}); choose another location") from None
+        line = os_error_line(_named(exc, path))
+        raise CorkitError(line or f"cannot write {path} ({_reason(exc)}); choose another location") from None
 
 
 def write_result_json(path: str | os.PathLike, payload: Any) -> None:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import errno
-import os
 from typing import Annotated
 
 import typer
@@ -22,29 +20,7 @@ from corkit.cli import store as store_cli
 from corkit.cli import train as train_cli
 from corkit.cli.common import err_console
 from corkit.errors import CorkitError
-
-
-# An OSError with one of these errnos is the machine's state, not a bug: a full disk or quota,
-# a read-only or unwritable place. Every other OSError keeps its traceback.
-USER_ERRNOS = {
-    errno.ENOSPC: "free some space or choose another location",
-    errno.EDQUOT: "free some space or choose another location",
-    errno.EFBIG: "choose another location",
-    errno.EROFS: "choose a writable location",
-    errno.EACCES: "check the permissions or choose another location",
-    errno.EPERM: "check the permissions or choose another location",
-}
-
-
-def os_error_line(exc: OSError) -> str | None:
-    """The one line for an OSError a user can fix (see :data:`USER_ERRNOS`), else None."""
-    advice = USER_ERRNOS.get(exc.errno)
-    if advice is None:
-        return None
-    what = exc.strerror or os.strerror(exc.errno)
-    where = f"{exc.filename}: " if exc.filename is not None else ""
-    # corkit writes through corkit.fsio (temporary file, then rename): what was saved is intact
-    return f"{where}{what} ({errno.errorcode[exc.errno]}); files saved earlier are unchanged; {advice}"
+from corkit.fsio import os_error_line
 
 
 def _print_error(message: str) -> None:

@@ -69,6 +69,9 @@ class DatasetWriter:
             fsio.write_json(self.journal / "journal.json", spec, indent=4, ensure_ascii=False)
             fsio.fsync_dir(self.directory)  # the journal folder itself survives a power cut
         except BaseException:
+            journal = getattr(self, "journal", None)
+            if journal is not None:  # e.g. a full disk while writing journal.json
+                shutil.rmtree(journal, ignore_errors=True)
             self._release(remove_if_unused=True)
             raise
         self.count = 0

@@ -168,6 +168,12 @@ def _read_metrics(path: Path) -> pd.DataFrame:
         raise CorkitError(f"{file} has no env_steps column; it is not a corkit training log")
     if frame.empty:
         raise CorkitError(f"{file} has no rows yet; train the run for at least one iteration")
+    for col in frame.columns:  # every training metric is a number ('nan' where there is none)
+        try:
+            frame[col] = pd.to_numeric(frame[col], errors="raise")
+        except (ValueError, TypeError):
+            raise CorkitError(f"{file} is damaged: column {str(col)[:40]!r} holds values that are not "
+                              f"numbers; restore it or retrain the run") from None
     return frame.sort_values("env_steps", kind="stable").reset_index(drop=True)
 
 

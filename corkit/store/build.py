@@ -4,7 +4,9 @@ Episode metadata is filtered first, which fixes how many rows each set gets; the
 are then written up front and the rows streamed batch by batch into them (and into a running
 sha256), so memory stays at one batch whatever the dataset size. Everything is written into a
 temporary directory beside the target and moved into place with ``os.replace`` at the end: a
-failed build leaves nothing behind and never harms an existing store.
+failed build leaves nothing behind (not even the folders above ``--out`` it created) and never
+harms an existing store. Dataset sources are checked against their manifests in the same pass
+that streams them (:class:`corkit.datasets.api.Dataset`): a corrupt file stops the build.
 """
 
 from __future__ import annotations
@@ -254,6 +256,15 @@ def _stream_source(set_name: str, plan: _Plan, ws: _NpyWriter, wa: _NpyWriter,
     return records
 
 
+def _new_parents(out: Path) -> list[Path]:
+    """The folders above ``out`` that creating it will create (innermost first)."""
+    made, parent = [], out.parent
+    while not parent.exists() and parent != parent.parent:
+        made.append(parent)
+        parent = parent.parent
+    return made
+
+
 def _prepare_out(out: Path, force: bool) -> None:
     if out.exists():
         if not out.is_dir():
@@ -292,11 +303,13 @@ def write_store(out: str | Path, reward: Sequence[EpisodeSource], safe: Sequence
                "safe": [EpisodeFilter.parse(f) for f in safe_filters]}
     plans = {"reward": _plan("reward", list(reward), filters["reward"]),
              "safe": _plan("safe", list(safe), filters["safe"])}
+    new_parents = _new_parents(out)
     _prepare_out(out, force)
     total = sum(p.rows for ps in plans.values() for p in ps)
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.build-", dir=out.parent))
     except OSError as exc:
+        _remove_empty(new_parents)
         raise CorkitError(f"cannot create the store at {out} ({_reason(exc)}); choose another --out") from None
     try:
         records, hashes, sets = [], {}, {}
@@ -326,8 +339,17 @@ def write_store(out: str | Path, reward: Sequence[EpisodeSource], safe: Sequence
         _move_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        _remove_empty(new_parents)  # a failed build leaves no folder it created
         raise
     return out
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for folder in folders:  # innermost first; stops at the first that holds something
+        try:
+            folder.rmdir()
+        except OSError:
+            break
 
 
 def _move_into_place(tmp: Path, out: Path) -> None:
