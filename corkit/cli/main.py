@@ -86,12 +86,23 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
+    ctx: typer.Context,
     version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")] = False,
 ) -> None:
     """Safe RL from reward-expert and safe-expert demonstrations (Safe CoR).
 
     Pipeline: collect → datasets → store build → fit → train → eval → report.
     """
+    # `corkit pipeline` runs stages through this whole app; it finds the table's maker here
+    ctx.ensure_object(dict)["command_table"] = command_table
+
+
+def command_table():
+    """corkit's whole command tree as a pipeline command table. Module-level, so a Ray worker
+    can rebuild it in its own process (it travels by this name)."""
+    from corkit.pipeline import CORKIT_OUTPUTS, CommandTable
+
+    return CommandTable(app, CORKIT_OUTPUTS, factory=command_table)
 
 
 # Help panels follow the data flow: the stages of a Safe CoR experiment, then the tools.

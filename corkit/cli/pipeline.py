@@ -46,16 +46,9 @@ def _overview(pipe: pl.Pipeline, results: list[pl.StageResult]):
 
 
 def _commands(ctx: typer.Context) -> pl.CommandTable:
-    """The stages run corkit's own commands: this CLI hands its command tree to the pipeline."""
-    return pl.CommandTable(ctx.find_root().command, pl.CORKIT_OUTPUTS, factory=command_table)
-
-
-def command_table() -> pl.CommandTable:
-    """corkit's whole command tree as a pipeline command table: how a Ray worker, in its own
-    process, rebuilds the table the driver runs stages with (it travels by this name)."""
-    from corkit.cli.main import app as root
-
-    return pl.CommandTable(root, pl.CORKIT_OUTPUTS, factory=command_table)
+    """The stages run corkit's own commands: the root CLI (``corkit.cli.main``) hands the
+    pipeline its command table through the context, so this module never imports it."""
+    return ctx.find_root().obj["command_table"]()
 
 
 @app.command("show")

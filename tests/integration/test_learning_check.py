@@ -13,7 +13,7 @@ import pytest
 
 import corkit.datasets
 from corkit import pipeline as pl
-from corkit.cli.pipeline import command_table
+from corkit.cli.main import command_table
 from corkit.training import metrics as metrics_mod
 
 REPO = Path(__file__).resolve().parents[2]

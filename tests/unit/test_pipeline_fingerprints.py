@@ -6,7 +6,7 @@ import json
 
 import torch
 
-from corkit.cli.pipeline import command_table
+from corkit.cli.main import command_table
 from corkit.pipeline import commands as cmd
 from corkit.pipeline.stage import Stage
 from corkit.training import TrainConfig, train

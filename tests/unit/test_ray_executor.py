@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 
 from corkit import pipeline as pl
 from corkit.cli.main import app
-from corkit.cli.pipeline import command_table
+from corkit.cli.main import command_table
 from corkit.errors import CorkitError
 from corkit.training import metrics as metrics_mod
 
