@@ -135,10 +135,14 @@ def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | No
 
     try:
         f = h5py.File(path, "r")
-    except (OSError, ValueError) as exc:
-        raise CorkitError(f"cannot read {path} as HDF5 ({str(exc).splitlines()[0]})") from None
+    except Exception as exc:  # noqa: BLE001 - OSError mostly; a damaged superblock can give others
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise CorkitError(f"cannot read {path} as HDF5 ({first})") from None
     with f:
-        missing = [k for k in DSRL_KEYS if k not in f]
+        try:
+            missing = [k for k in DSRL_KEYS if k not in f]
+        except Exception as exc:  # noqa: BLE001 - h5py raises many types for a damaged file
+            raise CorkitError(f"{path} is corrupt or truncated ({str(exc).splitlines()[0]})") from None
         if missing:
             raise CorkitError(f"{path} is not in the DSRL layout: missing {', '.join(missing)}")
         try:

@@ -1,7 +1,9 @@
 """Loading corkit versions with lerobot's LeRobotDataset and HF `datasets`.
 
 Neither is a corkit dependency (lerobot 0.4.4 caps torch < 2.11), so these tests run only where
-they are importable; CI skips them. They were run by hand against lerobot 0.4.4 + datasets 4.x.
+they are importable; CI skips them. `.ci/lerobot` runs them in a venv of their own (lerobot 0.4.4,
+torch 2.10, datasets 4.x, corkit without its dependencies): 3 passed at issue 19; it is kept out
+of .ci/run because that venv costs a 4.3 GB download (see the script).
 """
 
 import numpy as np
