@@ -115,3 +115,18 @@ def run(
     cached = sum(r.status == "cached" for r in results)
     console.print(f"[green]pipeline {pipe.name}: {done} stage(s) run, {cached} cached[/]; state in "
                   f"{pipe.root / pl.STATE_FILE}")
+    for line in _where(pipe):
+        console.print(line, highlight=False, soft_wrap=True)
+
+
+def _where(pipe: pl.Pipeline) -> list[str]:
+    """Where the pipeline's datasets and reports are, and how to look at them (its stages write
+    under the pipeline root, not where the bare commands look by default)."""
+    def options(command: str, key: str) -> list[str]:
+        return list(dict.fromkeys(str(st.options[key]) for st in pipe.stages.values()
+                                  if st.command == command and isinstance(st.options.get(key), str)))
+
+    lines = [f"datasets: {escape(root)} (`corkit datasets list --root {escape(root)}`)"
+             for root in options("collect", "root")]
+    lines += [f"report: {escape(str(Path(out) / 'report.md'))}" for out in options("report", "out")]
+    return lines
