@@ -31,8 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from corkit import pipeline as pl
-from corkit.cli.main import app
-from corkit.cli.pipeline import command_table
+from corkit.cli.main import app, command_table
 from corkit.errors import CorkitError
 from corkit.training import metrics as metrics_mod
 
