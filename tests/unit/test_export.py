@@ -122,6 +122,7 @@ def test_a_task_box_other_than_unit_is_clipped_and_mapped_like_the_trainer(runs,
     weights[last] = weights[last] * 300.0
     target = tmp_path / "boxed" / "checkpoints" / newest.name
     target.parent.mkdir(parents=True)
+    data["digest"] = ckpt.digest(data)  # a deliberately edited checkpoint, re-sealed
     torch.save(data, target)
     expected = load_policy(target).act(toy_obs, deterministic=True)
     assert expected.min() >= -2.0 and expected.max() <= 0.5
