@@ -52,8 +52,11 @@ class Dataset:
         if not (self.path / fmt.INFO_PATH).is_file() and not (self.path / fmt.MANIFEST_PATH).is_file():
             raise CorkitError(f"{self.path} is not a dataset version ({fmt.INFO_PATH} is missing)")
         self.manifest = read_manifest(self.path)
+        # a catalog passes the name and version of the folder; the manifest's own (not hashed)
+        # are the fallback for a version opened by its path
         self.name: str = name or str(self.manifest.get("name") or self.path.parent.name)
-        self.version: int = int(version or self.manifest.get("version") or 0)
+        recorded = self.manifest.get("version")
+        self.version: int = int(version or (recorded if isinstance(recorded, int) else 0))
         raw = self._verified_bytes(fmt.INFO_PATH)
         try:
             info = json.loads(raw.decode("utf-8"))
