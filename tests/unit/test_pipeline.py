@@ -328,3 +328,35 @@ def test_matrix_stages_pair_by_shared_keys_and_fan_in(tmp_path):
     with pytest.raises(CorkitError, match="matrix must map names to non-empty lists"):
         f.write_text(MATRIX.format(root=tmp_path).replace("seed = [1, 2, 3] }", "seed = [] }", 1))
         pl.load(f, commands=t)
+
+
+def test_target_runs_a_stage_and_what_it_needs_only(tmp_path):
+    f = tmp_path / "m.toml"
+    f.write_text(MATRIX.format(root=tmp_path))
+    t = _table()
+    p = pl.load(f, commands=t)
+    CALLS.clear()
+    res = _statuses(pl.run(p, commands=t, targets=["sum[seed=2]"]))
+    assert {n for n, s in res.items() if s == "done"} == {"x[seed=2]", "y", "sum[seed=2]"}
+    assert {n for n, s in res.items() if s == "skipped"} == set(p.order) - {"x[seed=2]", "y", "sum[seed=2]"}
+    assert sorted(CALLS) == ["add sum2.txt", "make x2.txt", "make y.txt"]
+    # a matrix stage's name selects all its cells; what ran before is cached
+    res = _statuses(pl.run(p, commands=t, targets=["sum"]))
+    assert res["sum[seed=2]"] == "cached" and res["sum[seed=1]"] == res["sum[seed=3]"] == "done"
+    assert res["show"] == "skipped"
+    assert _statuses(pl.plan(p, commands=t, targets=["show"]))["show"] == "pending"
+    with pytest.raises(CorkitError, match="unknown --target 'nope'; known: show, sum, x, y"):
+        pl.run(p, commands=t, targets=["nope"])
+    with pytest.raises(CorkitError, match="--only runs one stage, --target"):
+        pl.run(p, commands=t, only="y", targets=["sum"])
+
+
+def test_var_overrides_a_vars_entry(tmp_path):
+    f = tmp_path / "v.toml"
+    f.write_text(f'[pipeline]\nname = "v"\nroot = "{tmp_path}"\n[vars]\nval = "2"\n'
+                 '[stages.x]\ncommand = "make"\nout = "${root}/x${val}.txt"\n')
+    t = _table()
+    assert pl.load(f, commands=t).stages["x"].options["out"].endswith("x2.txt")
+    assert pl.load(f, commands=t, variables={"val": "9"}).stages["x"].options["out"].endswith("x9.txt")
+    with pytest.raises(CorkitError, match="--var nope: .* has no such variable; known: val"):
+        pl.load(f, commands=t, variables={"nope": "1"})
