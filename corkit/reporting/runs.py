@@ -183,12 +183,21 @@ def _read_eval(path: Path, env: str) -> dict[str, Any] | None:
         return None
     try:
         payload = json.loads(file.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise CorkitError(f"cannot read {file}: {exc}; re-run corkit eval --run {path}") from None
+    except (OSError, ValueError) as exc:  # UnicodeDecodeError is a ValueError
+        raise CorkitError(f"cannot read {file}: {str(exc).splitlines()[0]}; re-run corkit eval --run {path}") from None
+    if not isinstance(payload, dict) or any(
+            not isinstance(payload.get(k, {}), dict) or not _number_or_none(payload.get(k, {}).get("mean"))
+            for k in ("reward", "cost", "violations", *EVAL_ONLY)):
+        raise CorkitError(f"{file} is damaged (not an eval payload of per-metric means); re-run "
+                          f"corkit eval --run {path}")
     if payload.get("env") != env:
         raise CorkitError(f"{file} evaluates task '{payload.get('env')}' but the run trained on "
                           f"'{env}'; re-run corkit eval --run {path}")
     return payload
+
+
+def _number_or_none(value: Any) -> bool:
+    return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool))
 
 
 def load_run(path: Path) -> RunRecord:

@@ -245,11 +245,15 @@ def test_damaged_store_files_are_refused_or_read_exactly(store, rel, verify):
 def run_dir(tmp_path_factory):
     from corkit.training import TrainConfig, train
 
+    from corkit.evaluate import EvalConfig, run_eval
+
     out = tmp_path_factory.mktemp("run") / "ppo"
     cfg = TrainConfig(algo="ppo-lag", env_id="toy-cmdp", steps=100, out=str(out), num_envs=1,
                       checkpoint_every=1, tensorboard=False, torch_threads=1,
                       algo_overrides={"n_steps": 50, "hidden_sizes": [8], "value_epochs": 1})
-    return train(cfg)
+    run = train(cfg)
+    run_eval(EvalConfig(run=run, episodes=2, num_envs=1))  # eval.json, read by the report
+    return run
 
 
 def read_checkpoint(path: Path):
@@ -287,12 +291,13 @@ def test_damaged_checkpoints_are_refused_or_read_exactly(run_dir):
 
 
 def test_damaged_run_files_give_a_report_or_one_line(run_dir, tmp_path):
-    """config.toml and metrics.csv have no hash: a report or a clean error, never a traceback."""
+    """config.toml, metrics.csv and eval.json have no hash: a report or a clean error, never a
+    traceback."""
     from corkit.reporting.report import ReportConfig, build_report
     from corkit.training.config import TrainConfig
 
     fx = Fixture(run_dir)
-    for rel in ("config.toml", "metrics.csv"):
+    for rel in ("config.toml", "metrics.csv", "eval.json"):
         size = (run_dir / rel).stat().st_size
 
         @examples(15)
