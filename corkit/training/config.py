@@ -186,6 +186,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "warmup_steps": (0, math.inf, True, False),
     "clip_ratio": (0.0, math.inf, False, False),
     "bc_weight": (0.0, math.inf, True, False),
+    "multiplier_init": (0.0, math.inf, False, False),  # a log-space multiplier starts positive
 }
 
 

@@ -187,7 +187,10 @@ def _start(config: TrainConfig, acfg, collector: Collector, state: dict | None) 
         config.cor.content_hash = store.content_hash
         config.cor.stats_hash = getattr(store, "stats_hash", None)
         config.cor.kernel = getattr(store, "kernel_name", None)
-    algo = algos.get(config.algo)(collector.obs_dim, collector.act_dim, acfg)
+    try:
+        algo = algos.get(config.algo)(collector.obs_dim, collector.act_dim, acfg)
+    except ValueError as exc:  # a constructor's own check of a hyperparameter (e.g. the multiplier's)
+        raise CorkitError(f"invalid hyperparameters for {config.algo}: {str(exc).splitlines()[0]}") from None
     if config.bc.dataset is not None:
         _attach_demonstrations(config, algo, collector, resuming=state is not None)
     n_per_env = max(1, math.ceil(acfg.n_steps / config.num_envs))

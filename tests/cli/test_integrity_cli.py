@@ -101,6 +101,7 @@ def test_a_truncated_info_json_hides_no_other_dataset(cli, tmp_path):
     ("normalize_obs=maybe", "--set normalize_obs='maybe': expected true or false"),
     ("hidden_sizes=[true]", "--set hidden_sizes must be a list of positive integers"),
     ("gamma=1.5", "--set gamma=1.5 is out of range"),
+    ("multiplier_init=0", "--set multiplier_init=0.0 is out of range: it must lie in (0, inf)"),
 ])
 def test_set_probes_are_one_line_before_anything_is_written(cli, tmp_path, probe, message):
     out = tmp_path / "runs" / "probe"
