@@ -31,10 +31,13 @@ class CorStore(Protocol):
 
 
 def open_store(path: str) -> CorStore:
-    """The store at ``path`` (``corkit.store.open``); a hook tests can replace."""
+    """The store at ``path`` (``corkit.store.open``), every file re-hashed against its manifest
+    (``verify=True``): a plain open checks only a sampled fingerprint of large matrices, and a
+    kernel that reads them (kNN refinement) would otherwise shape a whole run with a flipped
+    byte. One pass over the store at the start of a run. A hook tests can replace."""
     import corkit.store as store_mod  # numpy-only store code, but not needed without --cor
 
-    return store_mod.open(path)
+    return store_mod.open(path, verify=True)
 
 
 class CorShaper:

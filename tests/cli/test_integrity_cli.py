@@ -206,6 +206,28 @@ def test_a_store_of_another_task_is_refused_unless_allowed(cli, tmp_path, monkey
         cli("train", "--algo", "ppo-lag", "--env", "toy-cmdp", "--steps", "100", "--allow-other-task-store"))
 
 
+def test_train_re_hashes_the_store_a_sampled_fingerprint_would_miss(cli, tmp_path):
+    import corkit.store
+    from corkit.store import FitConfig, array_source, fit_store, layout, write_store
+
+    rng = np.random.default_rng(1)
+    big = [(rng.normal(0.5, 0.3, (20_000, 2)), rng.uniform(-1, 1, (20_000, 1))) for _ in range(2)]
+    small = [(rng.normal(-0.5, 0.3, (50, 2)), rng.uniform(-1, 1, (50, 1)))]
+    store = tmp_path / "stores" / "big"
+    write_store(store, [array_source("r@v1", big, env_id="toy-cmdp")], [array_source("s@v1", small, env_id="toy-cmdp")])
+    fit_store(FitConfig(store=store))
+    matrix = store / "reward_states.npy"  # 320 kB of rows: sampled, not fully hashed, on a plain open
+    size = matrix.stat().st_size
+    assert size > 2 * layout._EDGE + layout._BLOCKS * layout._BLOCK
+    step = (size - 2 * layout._EDGE) // (layout._BLOCKS + 1)
+    flip(matrix, layout._EDGE + step // 2)  # between two sampled blocks
+    corkit.store.open(store)  # the cheap open does not see it …
+    line = one_error_line(cli("train", "--algo", "ppo-lag", "--env", "toy-cmdp", "--steps", "100", "--cor",
+                              "--store", store, "--out", tmp_path / "runs" / "r", *TINY))
+    assert "reward_states.npy does not match its manifest hash" in line  # … training does
+    assert not (tmp_path / "runs").exists()
+
+
 def test_an_unknown_key_in_the_pipeline_table_is_refused(cli, tmp_path):
     spec = tmp_path / "p.toml"
     spec.write_text('[pipeline]\nname = "p"\nscales = ["steps"]\n\n[stages.a]\ncommand = "envs list"\n')
