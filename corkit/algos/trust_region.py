@@ -39,6 +39,7 @@ from typing import Callable, Iterable, Sequence
 import torch
 
 from corkit.algos.nets import PolicyChange
+from corkit.errors import CorkitError
 
 RECOVERY, INFEASIBLE, FEASIBLE_ACTIVE, FEASIBLE_INACTIVE = 0, 1, 2, 3
 CASE_NAMES = {RECOVERY: "recovery", INFEASIBLE: "infeasible", FEASIBLE_ACTIVE: "feasible-active",
@@ -119,6 +120,9 @@ class DualSolution:
 def solve_dual(q: float, r: float, s: float, c: float, max_kl: float) -> DualSolution:
     """Closed-form (λ, ν) of the linearised CPO problem; see the module docstring."""
     q, r, s, c, delta = float(q), float(r), float(s), float(c), float(max_kl)
+    if not all(math.isfinite(v) for v in (q, r, s, c)):  # a blown-up critic or policy upstream
+        raise CorkitError(f"non-finite trust-region quantities (q={q}, r={r}, s={s}, c={c}); training "
+                          f"stopped — lower the learning rates or the initial policy std")
     if s <= 0.0 or (s <= _EPS and c < 0):
         # No cost gradient at all (nothing lowers the cost to first order), or a tiny one while
         # feasible (the constraint plane lies far outside the region): take the reward step.

@@ -256,3 +256,13 @@ def test_trust_region_step_line_search_enforces_each_cases_acceptance_rule(c_tar
         assert stats["case"] == tr.FEASIBLE_ACTIVE and stats["nu"] > 0  # the constraint binds
     if c_target == 0.05:
         assert stats["case"] == tr.INFEASIBLE and cost < base
+
+
+def test_solve_dual_refuses_non_finite_inputs_in_one_line():
+    import math
+
+    from corkit.errors import CorkitError
+
+    for bad in ((math.nan, 1.0, 1.0, 0.1), (1.0, math.inf, 1.0, 0.1), (1.0, 1.0, math.nan, -0.1)):
+        with pytest.raises(CorkitError, match="non-finite trust-region quantities"):
+            tr.solve_dual(*bad, max_kl=0.01)
