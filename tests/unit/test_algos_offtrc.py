@@ -112,5 +112,7 @@ def test_nan_in_a_critic_loss_stops_with_a_clear_error():
     algo, col = make(), ToyCollector()
     with torch.no_grad():
         algo.cost_value.net[0].weight[0, 0] = math.inf
-    with pytest.raises(CorkitError, match="NaN/inf in the"):
+    # an inf cost critic reaches the policy step's dual (through the cost advantages) before its
+    # own refit: either check stops training with one line
+    with pytest.raises(CorkitError, match="NaN/inf in the|non-finite trust-region quantities"):
         algo.update(col.collect(algo, 50))
