@@ -158,6 +158,16 @@ def default_threads() -> int:
     return max(1, min(8, (os.cpu_count() or 1) // 2))
 
 
+
+def dispatch_states(evaluator: Any, states: Any) -> Any:
+    """``evaluator.numpy(states)`` or ``evaluator.torch(states)`` by the states' type (every
+    CoR kernel accepts both), else one line."""
+    if isinstance(states, np.ndarray):
+        return evaluator.numpy(states)
+    if type(states).__module__.startswith("torch"):
+        return evaluator.torch(states)
+    raise CorkitError(f"CoR states must be a numpy array or a torch tensor, got {type(states).__name__}")
+
 class CorEvaluator:
     """Batched CoR for fixed statistics: ``ev(states)`` for numpy or torch ``(N, dim)`` input.
 
@@ -202,12 +212,7 @@ class CorEvaluator:
 
     # ------------------------------------------------------------------ entry points
     def __call__(self, states: Any) -> Any:
-        if isinstance(states, np.ndarray):
-            return self.numpy(states)
-        if type(states).__module__.startswith("torch"):
-            return self.torch(states)
-        raise CorkitError(f"CoR states must be a numpy array or a torch tensor, got "
-                          f"{type(states).__name__}")
+        return dispatch_states(self, states)
 
     def numpy(self, states: np.ndarray) -> np.ndarray:
         x = self._check_shape(states)

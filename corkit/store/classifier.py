@@ -40,8 +40,7 @@ import numpy as np
 
 from corkit import fsio
 from corkit.errors import CorkitError
-from corkit.hashing import sha256_file
-from corkit.store.kernels import BatchKernel, Space
+from corkit.store.kernels import BatchKernel, Space, checked_file, refit_hint
 
 LOGIT_CLIP = 15.0
 LR = 1e-3
@@ -223,13 +222,8 @@ def read_weights(directory: Path, record: dict[str, Any], hidden: tuple[int, ...
                  dim: int) -> dict[str, Any]:
     """Load the tensors (``weights_only=True``) after checking size, sha256 and shapes."""
     torch = _torch()
-    path = Path(directory) / str(record.get("name", ""))
-    fix = f"rerun `corkit fit --store {directory} --kernel classifier`"
-    if not path.is_file():
-        raise CorkitError(f"store {directory}: classifier weights {path.name} are missing; {fix}")
-    if path.stat().st_size != record.get("bytes") or sha256_file(path) != record.get("sha256"):
-        raise CorkitError(f"store {directory}: classifier weights {path.name} do not match their "
-                          f"record in stats.json (corrupt or replaced); {fix}")
+    path = checked_file(directory, record, "classifier weights", "classifier", plural=True)
+    fix = refit_hint(directory, "classifier")
     try:
         w = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for a bad file

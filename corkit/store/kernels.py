@@ -25,11 +25,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from corkit.cor import dispatch_states
 from corkit.errors import CorkitError
+from corkit.hashing import sha256_file
 
 KERNELS = ("paper", "knn", "classifier")
 INDEXES = ("flat", "hnsw", "ivf")
@@ -175,12 +178,7 @@ class BatchKernel:
         self.dim = int(dim)
 
     def __call__(self, states: Any) -> Any:
-        if isinstance(states, np.ndarray):
-            return self.numpy(states)
-        if type(states).__module__.startswith("torch"):
-            return self.torch(states)
-        raise CorkitError(f"CoR states must be a numpy array or a torch tensor, got "
-                          f"{type(states).__name__}")
+        return dispatch_states(self, states)
 
     def _check_shape(self, x: Any) -> None:
         shape = tuple(x.shape)
@@ -216,3 +214,21 @@ class BatchKernel:
 
     def _numpy_chunk(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
+
+
+def checked_file(directory: Any, record: dict[str, Any], what: str, kernel: str,
+                 plural: bool = False) -> Path:
+    """The kernel file ``record`` names in ``directory``, after checking that it exists and that
+    its size and sha256 match the record in stats.json (else one line saying how to refit)."""
+    path = Path(directory) / str(record.get("name", ""))
+    fix = refit_hint(directory, kernel)
+    if not path.is_file():
+        raise CorkitError(f"store {directory}: {what} {path.name} {'are' if plural else 'is'} missing; {fix}")
+    if path.stat().st_size != record.get("bytes") or sha256_file(path) != record.get("sha256"):
+        raise CorkitError(f"store {directory}: {what} {path.name} {'do not match their' if plural else 'does not match its'} "
+                          f"record in stats.json (corrupt or replaced); {fix}")
+    return path
+
+
+def refit_hint(directory: Any, kernel: str) -> str:
+    return f"rerun `corkit fit --store {directory} --kernel {kernel}`"

@@ -43,8 +43,7 @@ import numpy as np
 from corkit import fsio
 from corkit.cor import cor_from_deltas, default_threads
 from corkit.errors import CorkitError
-from corkit.hashing import sha256_file
-from corkit.store.kernels import BatchKernel, Space
+from corkit.store.kernels import BatchKernel, Space, checked_file, refit_hint
 
 HNSW_M = 32
 HNSW_EF_CONSTRUCTION = 200   # 40 (faiss's default) measured recall 0.85 on far queries; 200: >= 0.995
@@ -126,13 +125,8 @@ def write_index(index: Any, directory: Path, set_name: str) -> dict[str, Any]:
 def read_index(directory: Path, record: dict[str, Any], kind: str) -> Any:
     """Load an index read-only after checking its size and sha256 against ``record``."""
     faiss = _faiss()
-    path = Path(directory) / str(record.get("name", ""))
-    fix = f"rerun `corkit fit --store {directory} --kernel knn`"
-    if not path.is_file():
-        raise CorkitError(f"store {directory}: kNN index {path.name} is missing; {fix}")
-    if path.stat().st_size != record.get("bytes") or sha256_file(path) != record.get("sha256"):
-        raise CorkitError(f"store {directory}: kNN index {path.name} does not match its record in "
-                          f"stats.json (corrupt or replaced); {fix}")
+    path = checked_file(directory, record, "kNN index", "knn")
+    fix = refit_hint(directory, "knn")
     flags = faiss.IO_FLAG_MMAP_IFC if kind in ("flat", "hnsw") else 0
     try:
         return faiss.read_index(str(path), flags | faiss.IO_FLAG_READ_ONLY)
