@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import torch
 
 from corkit.algos.buffers import Rollout, RolloutBuffer, gae, variance_gae
 

@@ -1,7 +1,6 @@
 """OffTRC on the toy CMDP: the shrunk trust region, surrogates at θ_old, updates with and without
 demonstrations, determinism, exact resume, NaN handling."""
 
-import io
 import math
 
 import numpy as np
@@ -12,6 +11,7 @@ from corkit import algos
 from corkit.algos.offtrc import OffTRC, OffTRCConfig, shrunk_max_kl
 from corkit.errors import CorkitError
 from test_algos_sdac import ToyCollector, params
+from algo_helpers import through_file
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
@@ -94,12 +94,9 @@ def test_seeded_runs_are_identical_and_resume_is_exact():
     for x, y in zip(s1, s2):
         assert strip(x) == pytest.approx(strip(y), nan_ok=True)
     rollout = col.collect(a, 50)
-    buf = io.BytesIO()
-    torch.save(a.state_dict(), buf)
-    buf.seek(0)
     torch.manual_seed(123)
     b = make()
-    b.load_state_dict(torch.load(buf, weights_only=True))
+    b.load_state_dict(through_file(a.state_dict()))
     assert strip(a.update(rollout)) == strip(b.update(rollout))
     pa, pb = params(a), params(b)
     assert all(torch.equal(pa[k], pb[k]) for k in pa)

@@ -1,6 +1,5 @@
 """SegmentReplay: per-env contiguous rings; windows stay inside one env and clear of the seam."""
 
-import io
 
 import numpy as np
 import pytest
@@ -9,6 +8,7 @@ import torch
 from corkit.algos.buffers import Rollout
 from corkit.algos.replay import SegmentReplay
 from corkit.errors import CorkitError
+from algo_helpers import through_file
 
 
 def stamped_rollout(T, N, start, obs_dim=3, act_dim=2, done_every=0):
@@ -115,10 +115,7 @@ def test_sample_transitions_is_uniform_over_all_stored_transitions():
 def test_state_dict_round_trip_is_exact_and_loads_with_weights_only():
     r = SegmentReplay(16, 2, 3, 2)
     fill(r, 27, 9, 2, done_every=5)
-    buf = io.BytesIO()
-    torch.save(r.state_dict(), buf)
-    buf.seek(0)
-    state = torch.load(buf, weights_only=True)
+    state = through_file(r.state_dict())
     q = SegmentReplay(16, None, 3, 2)
     q.load_state_dict(state)
     assert len(q) == len(r) and q.size == r.size

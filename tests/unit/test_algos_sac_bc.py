@@ -1,6 +1,5 @@
 """BC-SAC: refuses to run without demonstrations, checks them, imitates them, saves/loads exactly."""
 
-import io
 import math
 
 import numpy as np
@@ -11,6 +10,7 @@ from corkit import algos
 from corkit.errors import CorkitError
 from test_algos_sac_common import ToyCollector, all_params
 from test_algos_sac_lag import TINY
+from algo_helpers import through_file
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
@@ -90,12 +90,9 @@ def test_seeded_runs_and_a_state_dict_round_trip_are_identical():
     for x, y in zip(s1, s2):
         assert x == pytest.approx(y, nan_ok=True, rel=0, abs=0)
     batch = col.rollout(a, 50)
-    buf = io.BytesIO()
-    torch.save(a.state_dict(), buf)
-    buf.seek(0)
     torch.manual_seed(123)
     b = make()
-    b.load_state_dict(torch.load(buf, weights_only=True))
+    b.load_state_dict(through_file(a.state_dict()))
     b.set_demonstrations(*demos(n=500), weight=1.0)  # the trainer sets them again on resume
     sa, sb = a.update(batch), b.update(batch)
     assert sa == pytest.approx(sb, nan_ok=True, rel=0, abs=0) and math.isfinite(sa["bc_term"])

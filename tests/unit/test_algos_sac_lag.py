@@ -1,6 +1,5 @@
 """SAC-Lag on the toy CMDP: warm-up, updates (± CoR), the multiplier, seeding, save/load."""
 
-import io
 import math
 
 import numpy as np
@@ -10,6 +9,7 @@ import torch
 from corkit import algos
 from corkit.errors import CorkitError
 from test_algos_sac_common import ToyCollector, all_params
+from algo_helpers import through_file
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
@@ -147,10 +147,7 @@ def test_state_dict_round_trip_then_an_identical_next_update(multiplier):
     a = make(multiplier=multiplier, cost_critics=2)
     _, col = run(a, 3, seed=1)
     batch = col.rollout(a, 50)
-    buf = io.BytesIO()
-    torch.save(a.state_dict(), buf)
-    buf.seek(0)
-    state = torch.load(buf, weights_only=True)
+    state = through_file(a.state_dict())
     torch.manual_seed(99)  # a different global RNG: the algorithm carries its own
     b = make(multiplier=multiplier, cost_critics=2)
     b.load_state_dict(state)

@@ -1,7 +1,6 @@
 """SDAC on the toy CMDP: warm-up, updates with and without demonstrations, determinism, exact
 resume, bad config and NaN handling. Also home of ``ToyCollector`` (used by the OffTRC tests)."""
 
-import io
 import math
 
 import numpy as np
@@ -16,6 +15,7 @@ from corkit.algos.sdac import SDAC, SDACConfig, cvar_surrogate
 from corkit.algos.nets import gaussian_kl
 from corkit.algos.squashed import TanhGaussianPolicy, closed_form_step, random_behaviour, tanh_log_prob
 from corkit.errors import CorkitError
+from algo_helpers import through_file
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
@@ -237,12 +237,9 @@ def test_state_dict_round_trip_continues_with_an_identical_update():
     a, col = make(), ToyCollector(seed=1)
     run(a, col, 4)
     rollout = col.collect(a, 50)
-    buf = io.BytesIO()
-    torch.save(a.state_dict(), buf)
-    buf.seek(0)
     torch.manual_seed(99)  # a fresh algorithm with other weights and another generator
     b = make()
-    b.load_state_dict(torch.load(buf, weights_only=True))
+    b.load_state_dict(through_file(a.state_dict()))
     pa, pb = params(a), params(b)
     assert all(torch.equal(pa[k], pb[k]) for k in pa) and b.steps_seen == a.steps_seen
     explore_a, explore_b = a.explore(rollout.obs[0]), b.explore(rollout.obs[0])

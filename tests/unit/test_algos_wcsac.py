@@ -1,7 +1,6 @@
 """WCSAC: IQN fractions, the CVaR against closed forms, the quantile Huber loss against brute
 force, the multiplier, and the algorithm on the toy CMDP (± CoR, seeding, save/load)."""
 
-import io
 import math
 from statistics import NormalDist
 
@@ -14,6 +13,7 @@ from corkit.algos.trc import sigma_unit
 from corkit.algos.wcsac import IQNCritic, SoftplusMultiplier, cvar, quantile_huber_loss, sample_fractions
 from corkit.errors import CorkitError
 from test_algos_sac_common import ToyCollector, all_params
+from algo_helpers import through_file
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
@@ -179,12 +179,9 @@ def test_seeded_runs_and_a_state_dict_round_trip_are_identical():
     for x, y in zip(s1, s2):
         assert x == pytest.approx(y, nan_ok=True, rel=0, abs=0)
     batch = col.rollout(a, 50)
-    buf = io.BytesIO()
-    torch.save(a.state_dict(), buf)
-    buf.seek(0)
     torch.manual_seed(77)
     b = make(risk=0.5)
-    b.load_state_dict(torch.load(buf, weights_only=True))
+    b.load_state_dict(through_file(a.state_dict()))
     sa, sb = a.update(batch), b.update(batch)
     assert sa == pytest.approx(sb, nan_ok=True, rel=0, abs=0) and math.isfinite(sa["cost_value_loss"])
     pa, pb = all_params(a), all_params(b)
