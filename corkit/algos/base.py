@@ -32,8 +32,14 @@ class OnPolicyConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.97
     critic_lr: float = 3e-4
-    value_epochs: int = 80
-    value_minibatch: int = 0        # 0: full-batch critic steps (as the reference code)
+    value_epochs: int = 80          # Adam steps per critic and iteration
+    # Samples per critic step: each step fits a fresh random subset of this many (0 or ≥ the
+    # batch: the whole batch, as the reference code). With Adam at lr 3e-4 the fit is limited
+    # by the number of steps, not by the samples per step: on point-goal1 rollouts 80 steps on
+    # 1000-sample subsets leave the held-out error of 80 full-batch steps unchanged at a tenth
+    # of the arithmetic (docs/scale.md), so that is the default.
+    value_sample: int = 1000
+    value_minibatch: int = 0        # > 0: instead, value_epochs passes over shuffled minibatches
     max_grad_norm: float = 0.0      # 0: no gradient clipping
     normalize_obs: bool = True
     cost_limit: float = 0.025       # per-step threshold d; the constraint is J_C ≤ d / (1 − γ)
@@ -50,6 +56,9 @@ class TrustRegionConfig(OnPolicyConfig):
     cg_damping: float = 0.01
     line_decay: float = 0.8
     max_backtracks: int = 15
+    # Fisher-vector products on every k-th state of the batch (1: all, the reference code).
+    # The conjugate-gradient solves were 40–50 % of a 64×64 CPO update; baselines' TRPO uses 5.
+    fisher_subsample: int = 5
 
 
 class OnPolicyAlgorithm:
@@ -117,16 +126,22 @@ class OnPolicyAlgorithm:
         return adv.reshape(-1), targets.reshape(-1)
 
     def fit_critic(self, name: str, obs: torch.Tensor, targets: np.ndarray, epochs: int | None = None) -> float:
-        """Regress critic ``name`` onto ``targets`` (MSE/2); returns the loss before fitting."""
+        """Regress critic ``name`` onto ``targets`` (MSE/2) with ``value_epochs`` Adam steps on
+        random ``value_sample``-subsets (or passes over ``value_minibatch``-minibatches, or
+        the full batch); returns the loss on the whole batch before fitting."""
         c = self.config
         net, opt = self.nets[name], self.optimizers[name]
         y = torch.as_tensor(targets, dtype=torch.float32)
         n = obs.shape[0]
         mb = n if c.value_minibatch <= 0 else min(c.value_minibatch, n)
+        sample = c.value_sample if 0 < c.value_sample < n and c.value_minibatch <= 0 else 0
         with torch.no_grad():
             first_loss = float(0.5 * ((net(obs) - y) ** 2).mean())
         for _ in range(c.value_epochs if epochs is None else epochs):
-            if mb >= n:  # full batch: the batch itself (indexing it by arange(n) copied it every epoch)
+            if sample:
+                idx = torch.randperm(n)[:sample]
+                batches = [(obs[idx], y[idx])]
+            elif mb >= n:  # full batch: the batch itself (indexing it by arange(n) copied it every epoch)
                 batches = [(obs, y)]
             else:
                 order = torch.randperm(n)
@@ -150,7 +165,7 @@ class OnPolicyAlgorithm:
         """One TRPO / CPO / TRC step of the policy (:func:`corkit.algos.trust_region.policy_step`)."""
         c: TrustRegionConfig = self.config  # type: ignore[assignment]
         return tr.policy_step(PolicyChange(self.policy, obs, actions), adv, c.limit, tr.StepSettings(
-            c.max_kl, c.cg_iters, c.cg_damping, c.line_decay, c.max_backtracks), cost_surrogate)
+            c.max_kl, c.cg_iters, c.cg_damping, c.line_decay, c.max_backtracks, c.fisher_subsample), cost_surrogate)
 
     # ----------------------------------------------------------- persistence
     def extra_state(self) -> dict:

@@ -106,6 +106,14 @@ class PolicyChange:
         new = self.policy.distribution(self.obs)
         return torch.exp(new.log_prob(self.actions).sum(-1) - self.old_logp), self._kl(new)
 
+    def kl_every(self, k: int) -> torch.Tensor:
+        """Mean KL(π_old ‖ π) on every ``k``-th state (differentiable): the Fisher-vector
+        products' KL, on a subsample when k > 1."""
+        if k <= 1:
+            return self()[1]
+        new = self.policy.distribution(self.obs[::k])
+        return gaussian_kl(self.old.loc[::k], self.old.scale[::k], new.loc, new.scale)
+
     @torch.no_grad()
     def kl_and_entropy(self) -> tuple[float, float]:
         """The KL now and the policy's mean entropy on the batch's states."""

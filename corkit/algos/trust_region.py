@@ -207,6 +207,7 @@ class StepSettings:
     cg_damping: float = 0.01
     line_decay: float = 0.8
     max_backtracks: int = 15
+    fisher_subsample: int = 1  # Fisher-vector products on every k-th state (1: all)
 
 
 def policy_step(change: PolicyChange, adv: torch.Tensor, limit: float, settings: StepSettings,
@@ -216,7 +217,8 @@ def policy_step(change: PolicyChange, adv: torch.Tensor, limit: float, settings:
     The reward surrogate is mean(ratio · adv); ``cost_surrogate(ratio)`` maps the probability
     ratios π/π_old to the scalar cost estimate the constraint ``≤ limit`` is written on (linear
     in the ratio for CPO, mean + σ·std for TRC). Natural gradients x_g = H⁻¹g, x_b = H⁻¹b by
-    conjugate gradient on the Fisher–vector product of the KL; the step from the closed-form
+    conjugate gradient on the Fisher–vector product of the KL (on every ``fisher_subsample``-th
+    state: the OpenAI-baselines TRPO shortcut, which uses every 5th); the step from the closed-form
     dual (:func:`constrained_step`, or :func:`trpo_step`); then a backtracking line search that
     keeps KL ≤ max_kl, improves the objective when the constraint is active-feasible, and lets
     the cost surrogate rise no more than the slack. Returns the step's statistics.
@@ -231,7 +233,8 @@ def policy_step(change: PolicyChange, adv: torch.Tensor, limit: float, settings:
 
     objective, cost, kl = surrogates()
     g = flat_grad(objective, params, retain_graph=True)
-    fvp = fisher_vector_product(kl, params, s.cg_damping)
+    fisher_kl = kl if s.fisher_subsample <= 1 else change.kl_every(s.fisher_subsample)
+    fvp = fisher_vector_product(fisher_kl, params, s.cg_damping)
     x_g = conjugate_gradient(fvp, g, s.cg_iters)
     q = float(torch.dot(g, x_g))  # g, x_g carry no graph
     stats = {"nu": math.nan, "case": math.nan, "cost_surrogate": math.nan}

@@ -116,8 +116,8 @@ class TrainConfig:
                        tensorboard=bool(run.get("tensorboard", True)),
                        torch_threads=int(run.get("torch_threads", 0)),
                        # [algo] repeats the run's risk and cost limit, which are run options
-                       algo_overrides={k: v for k, v in data.get("algo", {}).items()
-                                       if k not in ("risk", "cost_limit")},
+                       algo_overrides=_with_legacy_defaults(run["algo"], {
+                           k: v for k, v in data.get("algo", {}).items() if k not in ("risk", "cost_limit")}),
                        env_overrides=dict(data.get("env", {})),
                        cor=CorConfig(enabled=bool(cor.get("enabled", False)), store=cor.get("store"),
                                      mode=cor.get("mode", "both"), lambda_r=float(cor.get("lambda_r", 0.1)),
@@ -132,6 +132,19 @@ class TrainConfig:
         except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
             raise CorkitError(f"config '{path}' is unreadable ({type(exc).__name__}: {exc}); "
                               f"restore it or start a new run") from None
+
+
+# Settings whose default changed after runs were written without them: a config.toml that lacks
+# one ran with the old value, so a resumed run keeps it (critic steps on the whole batch and
+# Fisher-vector products on every state until corkit 0.1.0's fast fits, docs/scale.md).
+LEGACY_DEFAULTS = {"value_sample": 0, "fisher_subsample": 1}
+
+
+def _with_legacy_defaults(algo: str, overrides: dict) -> dict:
+    if algo not in algos.names():
+        return overrides  # the unknown name is reported where the run is built
+    fields = {f.name for f in dataclasses.fields(algos.get(algo).Config)}
+    return {**{k: v for k, v in LEGACY_DEFAULTS.items() if k in fields and k not in overrides}, **overrides}
 
 
 def algo_config(config: TrainConfig, cost_limit: float):
@@ -176,8 +189,11 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "actor_lr": (0.0, math.inf, False, False),
     "lr": (0.0, math.inf, False, False),
     "value_epochs": (0, math.inf, True, False),
+    "value_sample": (0, math.inf, True, False),
+    "value_minibatch": (0, math.inf, True, False),
     "critic_epochs": (0, math.inf, True, False),
     "cg_iters": (1, math.inf, True, False),
+    "fisher_subsample": (1, math.inf, True, False),
     "cg_damping": (0.0, math.inf, True, False),
     "line_decay": (0.0, 1.0, False, False),
     "max_backtracks": (0, math.inf, True, False),
