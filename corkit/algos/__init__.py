@@ -24,6 +24,11 @@ _ALGORITHMS = {
     "wcsac": "corkit.algos.wcsac:WCSAC",
 }
 
+# Envs stepped together by default (``corkit train --num-envs``): one batched policy call serves
+# them all, so at 4 the rollout runs at 0.8–0.9 of the bare vector env's rate on point-goal1,
+# against 0.4–0.5 at 1 env (docs/scale.md); the paper's off-policy runs used 5.
+DEFAULT_NUM_ENVS = 4
+
 
 def names() -> list[str]:
     return sorted(_ALGORITHMS)

@@ -10,6 +10,7 @@ network is saved by registering it there.
 from __future__ import annotations
 
 import copy
+import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -75,6 +76,7 @@ class OnPolicyAlgorithm:
                                                  "value": self.value}
         self.optimizers: dict[str, torch.optim.Optimizer] = {
             "value": torch.optim.Adam(self.value.parameters(), lr=c.critic_lr)}
+        self._phase_s = {"targets_s": 0.0, "critics_s": 0.0}  # this update's, for bench train
 
     # ----------------------------------------------------------------- acting
     @torch.no_grad()
@@ -120,9 +122,11 @@ class OnPolicyAlgorithm:
     def advantages(self, net: torch.nn.Module, signal: np.ndarray, data: dict, batch: Rollout
                    ) -> tuple[np.ndarray, np.ndarray]:
         """GAE advantages and λ-return targets of ``signal`` (T, N) under critic ``net``; flat."""
+        start = time.perf_counter()
         v, nv = self.values(net, data["obs"], data["next_obs"], signal.shape)
         adv, targets = gae(signal, v, nv, batch.terminated, batch.dones, self.config.gamma,
                            self.config.gae_lambda)
+        self._phase_s["targets_s"] += time.perf_counter() - start
         return adv.reshape(-1), targets.reshape(-1)
 
     def fit_critic(self, name: str, obs: torch.Tensor, targets: np.ndarray, epochs: int | None = None) -> float:
@@ -130,6 +134,7 @@ class OnPolicyAlgorithm:
         random ``value_sample``-subsets (or passes over ``value_minibatch``-minibatches, or
         the full batch); returns the loss on the whole batch before fitting."""
         c = self.config
+        start = time.perf_counter()
         net, opt = self.nets[name], self.optimizers[name]
         y = torch.as_tensor(targets, dtype=torch.float32)
         n = obs.shape[0]
@@ -153,7 +158,14 @@ class OnPolicyAlgorithm:
                 if c.max_grad_norm > 0:
                     torch.nn.utils.clip_grad_norm_(net.parameters(), c.max_grad_norm)
                 opt.step()
+        self._phase_s["critics_s"] += time.perf_counter() - start
         return first_loss
+
+    def take_phase_seconds(self, update_s: float) -> dict[str, float]:
+        """The last update's seconds in targets (values + GAE), critic fits and the rest (the
+        policy step); the counters start again at zero."""
+        phases, self._phase_s = self._phase_s, {"targets_s": 0.0, "critics_s": 0.0}
+        return {**phases, "policy_s": max(update_s - phases["targets_s"] - phases["critics_s"], 0.0)}
 
     def finish_update(self, batch: Rollout) -> None:
         """Fold this iteration's raw observations into the normaliser (used from the next one)."""

@@ -4,13 +4,13 @@ Measured in one process, on the same task and number of envs:
 
 * the reference: the vector env stepped with uniformly random actions (no policy, no CoR);
 * a run of ``--algo`` (default PPO-Lag) with CoR (``corkit.training.train``, default 2×512
-  networks unless overridden), whose ``metrics.csv`` splits each iteration into collection,
-  update and CoR time — and, for SDAC / OffTRC, the update into targets, critics and the
-  policy step.
+  networks unless overridden), whose ``metrics.csv`` splits each iteration into collection
+  (env stepping, acting, CoR) and update (targets, critics, policy step) time.
 
 Reported: env steps/s of training *including* updates, the ratio of that to the raw
-random-action throughput, the rollout-only ratio, the update share (and its phases) and the
-CoR share of the training time (target < 2 %). On a shared machine the load changes within a
+random-action throughput, the rollout-only ratio, the share of the training time in each
+phase — the rollout's env stepping, acting, CoR (target < 2 %) and bookkeeping; the update's
+targets (values and GAE, or TD targets), critic fits and policy step. On a shared machine the load changes within a
 run, so the raw reference is timed twice, before and after the training, and the faster burst
 is kept (the ratios are then conservative); the ``best_*`` figures are those of the fastest
 training iteration, the rate the code reaches when the machine lets it. Off-policy warm-up iterations (random actions,
@@ -38,7 +38,7 @@ from corkit.training import metrics as metrics_mod
 class TrainBenchConfig:
     env_id: str | None = None   # None: point-goal1 when registered, else toy-cmdp
     steps: int = 10_000         # training env steps (two PPO-Lag iterations at the default n_steps)
-    num_envs: int = 1
+    num_envs: int = algos.DEFAULT_NUM_ENVS
     raw_steps: int = 5_000      # random-action reference steps
     seed: int = 0
     threads: int = 0            # torch threads (0: torch's default)
@@ -111,7 +111,8 @@ def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = 
     cor = sum(float(r["cor_s"]) for r in trained)
     total = collect + update
     train_sps = steps / total
-    phases = {k: sum(value(r, k) for r in trained) / total for k in ("targets_s", "critics_s", "policy_s")}
+    phases = {k: sum(value(r, k) for r in trained) / total
+              for k in ("targets_s", "critics_s", "policy_s", "env_s", "act_s")}
     best = min(trained, key=lambda r: float(r["collect_s"]) + float(r["update_s"]))
     best_collect = min(float(r["collect_s"]) for r in trained)
     return {
@@ -119,6 +120,9 @@ def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = 
         "iterations": len(trained), "warmup_iterations": len(rows) - len(trained),
         "targets_share": phases["targets_s"], "critics_share": phases["critics_s"],
         "policy_step_share": phases["policy_s"],
+        # the rollout's phases: env stepping, acting, CoR, and the rest (buffer, episode sums)
+        "env_share": phases["env_s"], "act_share": phases["act_s"],
+        "bookkeeping_share": max(collect / total - phases["env_s"] - phases["act_s"] - cor / total, 0.0),
         "raw_env_steps_per_s": raw,
         "raw_bursts_steps_per_s": raw_bursts,
         "torch_threads": int(config.threads) if config.threads > 0 else torch.get_num_threads(),

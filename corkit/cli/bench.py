@@ -6,6 +6,8 @@ from typing import Annotated, List, Optional
 
 import typer
 
+from corkit import algos
+
 app = typer.Typer(help="Benchmarks; each prints a ratio against a reference measured in the same run.",
                   no_args_is_help=True)
 
@@ -157,7 +159,7 @@ def _threads(n: int) -> str:
 def bench_train(
     env: Annotated[str, typer.Option("--env", help="Task (default point-goal1, else toy-cmdp).")] = None,
     steps: Annotated[int, typer.Option("--steps", help="Training env steps (PPO-Lag, CoR on).")] = 10_000,
-    num_envs: Annotated[int, typer.Option("--num-envs", help="Envs stepped together.")] = 1,
+    num_envs: Annotated[int, typer.Option("--num-envs", help="Envs stepped together (train's default).")] = algos.DEFAULT_NUM_ENVS,
     raw_steps: Annotated[int, typer.Option("--raw-steps", help="Random-action reference steps.")] = 5_000,
     hidden: Annotated[int, typer.Option("--hidden", help="Units of the two hidden layers (paper: 512).")] = 512,
     threads: Annotated[int, typer.Option("--threads", help="torch threads (0: torch's default).")] = 0,
@@ -167,7 +169,6 @@ def bench_train(
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of the table.")] = False,
 ) -> None:
     """Training steps/s with updates and CoR, vs the env's raw random-action steps/s."""
-    from corkit import algos
     from corkit.benchmarks.train import TrainBenchConfig, run
     from corkit.cli.common import console, print_json, table
     from corkit.training.config import parse_overrides
@@ -190,13 +191,15 @@ def bench_train(
     console.print(table(f"training throughput on {r['env']} ({r['num_envs']} envs, {hidden}×{hidden} nets, "
                         f"{r['train_steps']} steps)", ["method", "env steps/s", "× raw"], rows))
     mark = "meets" if r["cor_target_met"] else "misses"
-    console.print(f"time: updates {r['update_share']:.0%}, CoR {r['cor_share']:.2%} of training "
-                  f"({r['cor_share_of_rollout']:.2%} of the rollout, {r['cor_us_per_step']:.1f} µs/step; "
-                  f"{mark} the < 2 % target)")
-    if r["critics_share"] or r["targets_share"] or r["policy_step_share"]:
-        console.print(f"update phases: targets {r['targets_share']:.0%}, critics {r['critics_share']:.0%}, "
-                      f"policy step {r['policy_step_share']:.0%} of training; "
-                      f"{r['warmup_iterations']} warm-up iteration(s) left out")
+    phases = [("rollout: env step", r["env_share"]), ("rollout: acting (policy forward, sampling)", r["act_share"]),
+              ("rollout: CoR", r["cor_share"]), ("rollout: buffer and episode bookkeeping", r["bookkeeping_share"]),
+              ("update: targets (values, GAE / TD)", r["targets_share"]),
+              ("update: critic fits", r["critics_share"]), ("update: policy step and the rest", r["policy_step_share"])]
+    console.print(table("share of the training time per phase", ["phase", "share"],
+                        [(name, f"{share:.1%}") for name, share in phases]))
+    console.print(f"updates {r['update_share']:.0%} of training; CoR {r['cor_share_of_rollout']:.2%} of the rollout, "
+                  f"{r['cor_us_per_step']:.1f} µs/step ({mark} the < 2 % target); "
+                  f"{r['warmup_iterations']} warm-up iteration(s) left out")
 
 
 @app.command("envs")

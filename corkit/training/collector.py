@@ -95,6 +95,8 @@ class CollectStats:
     violations: int = 0
     cor_sum: float = 0.0
     seconds: float = 0.0
+    env_s: float = 0.0   # of which: inside the vector env's step
+    act_s: float = 0.0   # and choosing the actions (the policy's forward pass, sampling)
 
 
 def to_env_action(actions: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -179,15 +181,21 @@ class Collector:
             act = maker() if maker is not None else algo.act
         unit_box = bool(np.all(self.action_low == -1.0) and np.all(self.action_high == 1.0))
         acc, ones = self._acc, np.ones(n)
+        clock, env_s, act_s = time.perf_counter, 0.0, 0.0
         while not buffer.full:
             obs = self.obs
+            t0 = clock()
             if explore is not None:  # off-policy: the behaviour log-prob etc. go into the rollout
                 actions, extras = explore(obs)
                 actions = np.asarray(actions, dtype=np.float32).reshape(n, act_dim)
             else:
                 actions, extras = np.asarray(act(obs), dtype=np.float32).reshape(n, act_dim), None
             env_actions = np.clip(actions, -1.0, 1.0) if unit_box else self.to_env(actions)
+            t1 = clock()
             next_obs, rewards, terminated, truncated, infos = self.vec.step(env_actions)
+            t2 = clock()
+            act_s += t1 - t0
+            env_s += t2 - t1
             done = np.logical_or(terminated, truncated)
             any_done = bool(done.any())
             costs = _info_value(infos, "cost", done, n)
@@ -214,6 +222,8 @@ class Collector:
                     finished.append((t, int(i), acc[:, i].copy()))
                     acc[:, i] = 0.0
             self.obs = next_obs
+        stats.env_s += env_s
+        stats.act_s += act_s
 
     def _shape(self, buffer: RolloutBuffer, finished: list[tuple[int, int, np.ndarray]]) -> list[float]:
         """Add λr·CoR / λc·CoR to the buffer's rewards / costs; CoR sums of finished episodes."""

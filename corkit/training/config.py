@@ -59,7 +59,7 @@ class TrainConfig:
     steps: int
     out: str
     seed: int = 0
-    num_envs: int = 1
+    num_envs: int = algos.DEFAULT_NUM_ENVS
     cost_limit: float | None = None   # per-step d; None → the task's registered threshold
     risk: float | None = None         # CVaR level α (TRC, SDAC, OffTRC, WCSAC); None → the algorithm default
     checkpoint_every: int = 10        # iterations between checkpoints (and one at the end)

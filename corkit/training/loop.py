@@ -252,6 +252,8 @@ def _iterate(run: _Run, iteration: int) -> dict[str, Any]:
     t1 = time.perf_counter()
     stats = run.algo.update(batch)
     update_s = time.perf_counter() - t1
+    if hasattr(run.algo, "take_phase_seconds"):  # the on-policy family times its phases itself
+        stats = {**stats, **run.algo.take_phase_seconds(update_s)}
     _check_update(run.algo, stats, iteration, run.last_ckpt)
     c = run.counters
     c["iteration"] = iteration
@@ -268,7 +270,7 @@ def _iterate(run: _Run, iteration: int) -> dict[str, Any]:
         "cost_rate": c["total_cost"] / max(c["env_steps"], 1),
         "cor_mean": cs.cor_sum / cs.steps if shaper else math.nan,
         "steps_per_s": cs.steps / max(cs.seconds + update_s, 1e-9),
-        "collect_s": cs.seconds, "update_s": update_s,
+        "collect_s": cs.seconds, "update_s": update_s, "env_s": cs.env_s, "act_s": cs.act_s,
         "cor_s": (shaper.seconds - cor_before) if shaper else 0.0,
     }
     # every other column is the algorithm's own statistic of that name (NaN where it has none)

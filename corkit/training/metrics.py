@@ -25,9 +25,12 @@ COLUMNS = (
     "cost_surrogate", "cost_std_estimate",
     # the off-policy family: the imitation term, warm-up updates and the update's phases
     "bc_log_likelihood", "warmup", "targets_s", "critics_s", "policy_s",
+    # the rollout's phases: the vector env's step, choosing the actions
+    "env_s", "act_s",
 )
 # Columns that measure wall-clock time: they differ between otherwise identical runs.
-TIMING_COLUMNS = ("time_s", "steps_per_s", "collect_s", "update_s", "cor_s", "targets_s", "critics_s", "policy_s")
+TIMING_COLUMNS = ("time_s", "steps_per_s", "collect_s", "update_s", "cor_s", "targets_s", "critics_s", "policy_s",
+                  "env_s", "act_s")
 
 
 def _fmt(value: Any) -> str:

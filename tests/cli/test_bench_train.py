@@ -19,11 +19,15 @@ def test_bench_train_reports_ratios_and_phases(cli, algo, sets, warmup):
     assert r["train_steps_per_s"] > 0 and r["raw_env_steps_per_s"] > 0
     assert r["train_vs_raw"] == pytest.approx(r["train_steps_per_s"] / r["raw_env_steps_per_s"])
     assert 0 < r["update_share"] < 1 and 0 <= r["cor_share"] < 1
-    phases = r["targets_share"] + r["critics_share"] + r["policy_step_share"]
+    update = r["targets_share"] + r["critics_share"] + r["policy_step_share"]
+    assert min(r["targets_share"], r["critics_share"], r["policy_step_share"]) > 0
     if algo == "sdac":
-        assert 0 < phases <= r["update_share"] + 1e-9  # the phases are parts of the update
-    else:
-        assert phases == 0
+        assert update <= r["update_share"] + 1e-9  # timed parts of the update
+    else:  # the on-policy policy step is the update's rest: the phases add up to it
+        assert update == pytest.approx(r["update_share"], rel=1e-6)
+    rollout = r["env_share"] + r["act_share"] + r["cor_share"] + r["bookkeeping_share"]
+    assert r["env_share"] > 0 and r["act_share"] > 0
+    assert rollout == pytest.approx(1 - r["update_share"], rel=1e-6)  # the rollout's parts add up
 
 
 def test_bench_train_unknown_algorithm(cli):

@@ -131,18 +131,19 @@ def test_train_with_an_unfitted_store_leaves_no_run_directory(cli, tmp_path):
 
 
 class NanToy:
-    """toy-cmdp whose reward turns NaN at step 30 (inside the first rollout)."""
+    """toy-cmdp whose reward turns NaN from the 30th step summed over its instances (inside the
+    first rollout, however many envs share it)."""
+
+    steps = 0
 
     def __new__(cls, **kw):
         from corkit.envs.toy import ToyCMDP
 
         class _Nan(ToyCMDP):
-            steps = 0
-
             def step(self, action):
                 obs, r, term, trunc, info = super().step(action)
-                _Nan.steps += 1
-                return obs, (float("nan") if _Nan.steps >= 30 else r), term, trunc, info
+                NanToy.steps += 1
+                return obs, (float("nan") if NanToy.steps >= 30 else r), term, trunc, info
 
         return _Nan(**kw)
 

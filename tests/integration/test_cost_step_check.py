@@ -12,8 +12,8 @@ SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "cost_step_check.p
 
 def test_steps_are_scaled_to_their_kl_and_evaluated(tmp_path, capsys, torch_one_thread):
     run = tmp_path / "cpo"
-    train(TrainConfig(algo="cpo", env_id="toy-cmdp", steps=400, out=str(run), seed=0, tensorboard=False,
-                      algo_overrides={"n_steps": 200, "hidden_sizes": [16, 16], "value_epochs": 3}))
+    train(TrainConfig(algo="cpo", env_id="toy-cmdp", steps=400, out=str(run), seed=0, num_envs=1,
+                      tensorboard=False, algo_overrides={"n_steps": 200, "hidden_sizes": [16, 16], "value_epochs": 3}))
     spec = importlib.util.spec_from_file_location("cost_step_check", SCRIPT)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
