@@ -2,7 +2,9 @@
 
 Measured in one process, on the same task and number of envs:
 
-* the reference: the vector env stepped with uniformly random actions (no policy, no CoR);
+* the reference: gymnasium's SyncVectorEnv stepped with uniformly random actions (no policy,
+  no CoR), and beside it the trainer's own vector env (the same envs without SyncVectorEnv's
+  per-step info merging) stepped the same way — the rate a rollout could reach;
 * a run of ``--algo`` (default PPO-Lag) with CoR (``corkit.training.train``, default 2×512
   networks unless overridden), whose ``metrics.csv`` splits each iteration into collection
   (env stepping, acting, CoR) and update (targets, critics, policy step) time.
@@ -32,6 +34,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from corkit import algos, envs
 from corkit.training import metrics as metrics_mod
+from corkit.training.vector import SameStepVectorEnv
 
 
 @dataclass
@@ -50,9 +53,12 @@ def default_env() -> str:
     return "point-goal1" if "point-goal1" in envs.ids() else "toy-cmdp"
 
 
-def raw_throughput(env_id: str, steps: int, num_envs: int, seed: int) -> float:
-    """Env steps/s of the vector env under uniformly random actions (resets included)."""
-    vec = SyncVectorEnv([lambda: envs.make(env_id) for _ in range(num_envs)], autoreset_mode=AutoresetMode.SAME_STEP)
+def raw_throughput(env_id: str, steps: int, num_envs: int, seed: int, trainers: bool = False) -> float:
+    """Env steps/s of gymnasium's SyncVectorEnv (or, ``trainers``, of the trainer's
+    :class:`~corkit.training.vector.SameStepVectorEnv`) under uniformly random actions (resets
+    included)."""
+    fns = [lambda: envs.make(env_id) for _ in range(num_envs)]
+    vec = SameStepVectorEnv(fns) if trainers else SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
     vec.reset(seed=seed)
     vec.action_space.seed(seed)
     n = max(1, steps // num_envs)
@@ -89,6 +95,7 @@ def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = 
     env_id = config.env_id or default_env()
     spec = envs.spec(env_id)
     raw_bursts = [raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed)]
+    lean_bursts = [raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed, trainers=True)]
     with tempfile.TemporaryDirectory(prefix="corkit-bench-train-") as tmp:
         store = _random_store(Path(tmp), env_id, spec.obs_dim, config.seed)
         default_n = min(5000, config.steps) if config.algo == "ppo-lag" else None
@@ -101,7 +108,8 @@ def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = 
             cor=CorConfig(enabled=True, store=str(store))), callback=on_iteration)
         rows = metrics_mod.read(run_dir / "metrics.csv")
     raw_bursts.append(raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed))
-    raw = max(raw_bursts)
+    lean_bursts.append(raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed, trainers=True))
+    raw, lean = max(raw_bursts), max(lean_bursts)
     trained = [r for r in rows if float(r.get("warmup") or "nan") != 1.0] or rows
     value = lambda r, k: float(r[k]) if r.get(k, "nan") != "nan" else 0.0  # noqa: E731
     per_iter = int(rows[0]["env_steps"])
@@ -125,6 +133,9 @@ def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = 
         "bookkeeping_share": max(collect / total - phases["env_s"] - phases["act_s"] - cor / total, 0.0),
         "raw_env_steps_per_s": raw,
         "raw_bursts_steps_per_s": raw_bursts,
+        # the same envs through the trainer's vector env: the rate the rollout could reach
+        "trainer_env_steps_per_s": lean, "trainer_env_bursts_steps_per_s": lean_bursts,
+        "train_vs_trainer_env": train_sps / lean, "rollout_vs_trainer_env": (steps / collect) / lean,
         "torch_threads": int(config.threads) if config.threads > 0 else torch.get_num_threads(),
         "best_train_vs_raw": per_iter / (float(best["collect_s"]) + float(best["update_s"])) / raw,
         "best_rollout_vs_raw": per_iter / best_collect / raw,

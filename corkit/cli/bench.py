@@ -184,7 +184,9 @@ def bench_train(
         print_json(r)
         return
     rows = [
-        ("raw random actions (reference)", r["raw_env_steps_per_s"], 1.0),
+        ("raw random actions, gymnasium SyncVectorEnv (reference)", r["raw_env_steps_per_s"], 1.0),
+        ("raw random actions, the trainer's vector env", r["trainer_env_steps_per_s"],
+         r["trainer_env_steps_per_s"] / r["raw_env_steps_per_s"]),
         (f"{algo} + CoR rollout only", r["rollout_steps_per_s"], r["rollout_vs_raw"]),
         (f"{algo} + CoR training incl. updates", r["train_steps_per_s"], r["train_vs_raw"]),
     ]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from corkit.algos.base import OnPolicyAlgorithm
 from corkit.algos.ppo_lag import PPOLag, PPOLagConfig
@@ -72,8 +73,11 @@ def _comparable(run_dir):
 
 
 def _plain_path(monkeypatch):
-    """The reference path: ``algo.act`` per step and the configured thread count throughout."""
+    """The reference path: ``algo.act`` per step, the configured thread count throughout and
+    gymnasium's own SyncVectorEnv."""
     monkeypatch.delattr(OnPolicyAlgorithm, "rollout_actor")
+    monkeypatch.setattr(collector_mod, "SameStepVectorEnv", lambda fns, keys: SyncVectorEnv(
+        fns, autoreset_mode=AutoresetMode.SAME_STEP))
 
     def keep_threads(batch):
         import contextlib
@@ -92,8 +96,8 @@ def _config(tmp_path, name, algo, threads):
 @pytest.mark.parametrize("algo", ["ppo-lag", "cpo", "trc"])
 def test_fast_path_metrics_and_checkpoints_equal_the_plain_path(tmp_path, monkeypatch, algo):
     """A fixed-seed toy-CMDP run: every non-timing metrics.csv column and every checkpoint tensor
-    are identical with the rollout actor + one acting thread and with plain ``act`` on two
-    threads."""
+    are identical with the rollout actor + one acting thread on the trainer's vector env and
+    with plain ``act`` on two threads on gymnasium's SyncVectorEnv."""
     before = torch.get_num_threads()
     try:
         fast = train(_config(tmp_path, "fast", algo, threads=2))
