@@ -13,8 +13,8 @@ Reported: env steps/s of training *including* updates, the ratio of that to the 
 random-action throughput, the rollout-only ratio, the share of the training time in each
 phase — the rollout's env stepping, acting, CoR (target < 2 %) and bookkeeping; the update's
 targets (values and GAE, or TD targets), critic fits and policy step. On a shared machine the load changes within a
-run, so the raw reference is timed twice, before and after the training, and the faster burst
-is kept (the ratios are then conservative); the ``best_*`` figures are those of the fastest
+run, so the raw references are timed in bursts before the training and after each iteration,
+and the fastest burst is kept (the ratios are then conservative); the ``best_*`` figures are those of the fastest
 training iteration, the rate the code reaches when the machine lets it. Off-policy warm-up iterations (random actions,
 no update) are excluded from the training rate, so it measures the steady state. The store is built from random arrays in a temporary directory
 (its statistics, not its contents, decide the CoR cost).
@@ -42,7 +42,7 @@ class TrainBenchConfig:
     env_id: str | None = None   # None: point-goal1 when registered, else toy-cmdp
     steps: int = 10_000         # training env steps (two PPO-Lag iterations at the default n_steps)
     num_envs: int = algos.DEFAULT_NUM_ENVS
-    raw_steps: int = 5_000      # random-action reference steps
+    raw_steps: int = 5_000      # random-action steps per reference burst (before training, after each iteration)
     seed: int = 0
     threads: int = 0            # torch threads (0: torch's default)
     algo: str = "ppo-lag"
@@ -53,21 +53,28 @@ def default_env() -> str:
     return "point-goal1" if "point-goal1" in envs.ids() else "toy-cmdp"
 
 
-def raw_throughput(env_id: str, steps: int, num_envs: int, seed: int, trainers: bool = False) -> float:
-    """Env steps/s of gymnasium's SyncVectorEnv (or, ``trainers``, of the trainer's
-    :class:`~corkit.training.vector.SameStepVectorEnv`) under uniformly random actions (resets
-    included)."""
-    fns = [lambda: envs.make(env_id) for _ in range(num_envs)]
-    vec = SameStepVectorEnv(fns) if trainers else SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
-    vec.reset(seed=seed)
-    vec.action_space.seed(seed)
-    n = max(1, steps // num_envs)
-    start = time.perf_counter()
-    for _ in range(n):
-        vec.step(vec.action_space.sample())
-    seconds = time.perf_counter() - start
-    vec.close()
-    return n * num_envs / seconds
+class RawRate:
+    """Random-action env steps/s of gymnasium's SyncVectorEnv (``trainers`` False) or of the
+    trainer's :class:`~corkit.training.vector.SameStepVectorEnv`, timed in bursts (resets
+    included) on one vector env kept open between them."""
+
+    def __init__(self, env_id: str, num_envs: int, seed: int, trainers: bool):
+        fns = [lambda: envs.make(env_id) for _ in range(num_envs)]
+        self.vec = SameStepVectorEnv(fns) if trainers else SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+        self.vec.reset(seed=seed)
+        self.vec.action_space.seed(seed)
+        self.bursts: list[float] = []
+
+    def burst(self, steps: int) -> float:
+        n = max(1, steps // self.vec.num_envs)
+        start = time.perf_counter()
+        for _ in range(n):
+            self.vec.step(self.vec.action_space.sample())
+        self.bursts.append(n * self.vec.num_envs / (time.perf_counter() - start))
+        return self.bursts[-1]
+
+    def close(self) -> None:
+        self.vec.close()
 
 
 def _random_store(root: Path, env_id: str, obs_dim: int, seed: int) -> Path:
@@ -94,22 +101,37 @@ def run(config: TrainBenchConfig, on_iteration: Callable[[dict], None] | None = 
 
     env_id = config.env_id or default_env()
     spec = envs.spec(env_id)
-    raw_bursts = [raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed)]
-    lean_bursts = [raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed, trainers=True)]
-    with tempfile.TemporaryDirectory(prefix="corkit-bench-train-") as tmp:
-        store = _random_store(Path(tmp), env_id, spec.obs_dim, config.seed)
-        default_n = min(5000, config.steps) if config.algo == "ppo-lag" else None
-        n_steps = int(config.algo_overrides.get("n_steps", default_n or getattr(algos.get(config.algo).Config(),
-                                                                                  "n_steps")))
-        run_dir = train(TrainConfig(
-            algo=config.algo, env_id=env_id, steps=config.steps, out=str(Path(tmp) / "run"), seed=config.seed,
-            num_envs=config.num_envs, tensorboard=False, torch_threads=config.threads,
-            checkpoint_every=10**9, algo_overrides={**config.algo_overrides, "n_steps": n_steps},
-            cor=CorConfig(enabled=True, store=str(store))), callback=on_iteration)
-        rows = metrics_mod.read(run_dir / "metrics.csv")
-    raw_bursts.append(raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed))
-    lean_bursts.append(raw_throughput(env_id, config.raw_steps, config.num_envs, config.seed, trainers=True))
-    raw, lean = max(raw_bursts), max(lean_bursts)
+    # The machine's speed drifts within a run, so the raw rates are timed in bursts before the
+    # training and after each iteration (outside its timed collect and update).
+    raws = [RawRate(env_id, config.num_envs, config.seed, trainers) for trainers in (False, True)]
+
+    def bursts() -> None:
+        for raw_rate in raws:
+            raw_rate.burst(config.raw_steps)
+
+    def after_iteration(row: dict) -> None:
+        bursts()
+        if on_iteration is not None:
+            on_iteration(row)
+
+    try:
+        bursts()
+        with tempfile.TemporaryDirectory(prefix="corkit-bench-train-") as tmp:
+            store = _random_store(Path(tmp), env_id, spec.obs_dim, config.seed)
+            default_n = min(5000, config.steps) if config.algo == "ppo-lag" else None
+            n_steps = int(config.algo_overrides.get("n_steps", default_n or getattr(algos.get(config.algo).Config(),
+                                                                                      "n_steps")))
+            run_dir = train(TrainConfig(
+                algo=config.algo, env_id=env_id, steps=config.steps, out=str(Path(tmp) / "run"), seed=config.seed,
+                num_envs=config.num_envs, tensorboard=False, torch_threads=config.threads,
+                checkpoint_every=10**9, algo_overrides={**config.algo_overrides, "n_steps": n_steps},
+                cor=CorConfig(enabled=True, store=str(store))), callback=after_iteration)
+            rows = metrics_mod.read(run_dir / "metrics.csv")
+    finally:
+        for raw_rate in raws:
+            raw_rate.close()
+    raw_bursts, lean_bursts = raws[0].bursts, raws[1].bursts
+    raw, lean = max(raw_bursts), max(lean_bursts)  # the fastest burst: conservative ratios
     trained = [r for r in rows if float(r.get("warmup") or "nan") != 1.0] or rows
     value = lambda r, k: float(r[k]) if r.get(k, "nan") != "nan" else 0.0  # noqa: E731
     per_iter = int(rows[0]["env_steps"])

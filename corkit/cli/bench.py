@@ -160,7 +160,7 @@ def bench_train(
     env: Annotated[str, typer.Option("--env", help="Task (default point-goal1, else toy-cmdp).")] = None,
     steps: Annotated[int, typer.Option("--steps", help="Training env steps (PPO-Lag, CoR on).")] = 10_000,
     num_envs: Annotated[int, typer.Option("--num-envs", help="Envs stepped together (train's default).")] = algos.DEFAULT_NUM_ENVS,
-    raw_steps: Annotated[int, typer.Option("--raw-steps", help="Random-action reference steps.")] = 5_000,
+    raw_steps: Annotated[int, typer.Option("--raw-steps", help="Random-action steps per reference burst (before training, after each iteration).")] = 5_000,
     hidden: Annotated[int, typer.Option("--hidden", help="Units of the two hidden layers (paper: 512).")] = 512,
     threads: Annotated[int, typer.Option("--threads", help="torch threads (0: torch's default).")] = 0,
     seed: Annotated[int, typer.Option("--seed")] = 0,

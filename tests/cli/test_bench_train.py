@@ -20,6 +20,7 @@ def test_bench_train_reports_ratios_and_phases(cli, algo, sets, warmup):
     assert r["train_vs_raw"] == pytest.approx(r["train_steps_per_s"] / r["raw_env_steps_per_s"])
     assert r["train_vs_trainer_env"] == pytest.approx(r["train_steps_per_s"] / r["trainer_env_steps_per_s"])
     assert r["trainer_env_steps_per_s"] == max(r["trainer_env_bursts_steps_per_s"])
+    assert len(r["raw_bursts_steps_per_s"]) == len(r["trainer_env_bursts_steps_per_s"]) == 1 + 4  # before training and after each iteration
     assert 0 < r["update_share"] < 1 and 0 <= r["cor_share"] < 1
     update = r["targets_share"] + r["critics_share"] + r["policy_step_share"]
     assert min(r["targets_share"], r["critics_share"], r["policy_step_share"]) > 0
