@@ -34,12 +34,9 @@ class OnPolicyConfig:
     gae_lambda: float = 0.97
     critic_lr: float = 3e-4
     value_epochs: int = 80          # Adam steps per critic and iteration
-    # Samples per critic step: each step fits a fresh random subset of this many (0 or ≥ the
-    # batch: the whole batch, as the reference code). With Adam at lr 3e-4 the fit is limited
-    # by the number of steps, not by the samples per step: on point-goal1 rollouts 80 steps on
-    # 1000-sample subsets leave the held-out error of 80 full-batch steps unchanged at a tenth
-    # of the arithmetic (docs/scale.md), so that is the default.
-    value_sample: int = 1000
+    # Samples per critic step: each step fits a fresh random subset of this many; 0 (or ≥ the
+    # batch): the whole batch, as the reference code (the trust-region family uses 1000).
+    value_sample: int = 0
     value_minibatch: int = 0        # > 0: instead, value_epochs passes over shuffled minibatches
     max_grad_norm: float = 0.0      # 0: no gradient clipping
     normalize_obs: bool = True
@@ -57,9 +54,12 @@ class TrustRegionConfig(OnPolicyConfig):
     cg_damping: float = 0.01
     line_decay: float = 0.8
     max_backtracks: int = 15
-    # Fisher-vector products on every k-th state of the batch (1: all, the reference code).
-    # The conjugate-gradient solves were 40–50 % of a 64×64 CPO update; baselines' TRPO uses 5.
-    fisher_subsample: int = 5
+    # Critic steps on random 1000-sample subsets and Fisher-vector products on every 5th state
+    # (baselines' TRPO shortcut) instead of the whole batch: the critic fits and the CG solves
+    # were 80 % of a 64×64 CPO / TRC update; 3 seeds × 1 M steps of TRC and CPO on point-goal1
+    # learn as well with them (TRC's total training CV 27 k against 35 k; docs/scale.md § Fast fits).
+    value_sample: int = 1000
+    fisher_subsample: int = 5       # 1: every state, as the reference code
 
 
 class OnPolicyAlgorithm:

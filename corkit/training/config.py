@@ -136,7 +136,7 @@ class TrainConfig:
 
 # Settings whose default changed after runs were written without them: a config.toml that lacks
 # one ran with the old value, so a resumed run keeps it (critic steps on the whole batch and
-# Fisher-vector products on every state until corkit 0.1.0's fast fits, docs/scale.md).
+# Fisher-vector products on every state before the trust-region family's fast fits, docs/scale.md).
 LEGACY_DEFAULTS = {"value_sample": 0, "fisher_subsample": 1}
 
 
