@@ -28,6 +28,7 @@ class EnvSpec:
     source: str  # where the task comes from, e.g. "native MuJoCo (Safety Gym Goal1)"
     family: str = ""  # controller family: "goal", "button", "toy", …
     kwargs: dict[str, Any] = field(default_factory=dict)
+    max_envs: int = 0  # instances one process may hold (0: any number; MetaDrive: 1)
 
     @property
     def episode_cost_limit(self) -> float:

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from corkit import algos
+from corkit import algos, envs
 from corkit.errors import CorkitError
 from corkit.training.shaping import MODES
 
@@ -52,6 +52,12 @@ class BCConfig:
     content_hash: str | None = None  # filled in when the run starts
 
 
+def default_num_envs(env_id: str) -> int:
+    """:data:`corkit.algos.DEFAULT_NUM_ENVS`, or fewer for a task one process holds fewer of."""
+    limit = envs.spec(env_id).max_envs if env_id in envs.ids() else 0
+    return min(algos.DEFAULT_NUM_ENVS, limit) if limit else algos.DEFAULT_NUM_ENVS
+
+
 @dataclass
 class TrainConfig:
     algo: str
@@ -59,7 +65,7 @@ class TrainConfig:
     steps: int
     out: str
     seed: int = 0
-    num_envs: int = algos.DEFAULT_NUM_ENVS
+    num_envs: int | None = None       # None → default_num_envs(env_id)
     cost_limit: float | None = None   # per-step d; None → the task's registered threshold
     risk: float | None = None         # CVaR level α (TRC, SDAC, OffTRC, WCSAC); None → the algorithm default
     checkpoint_every: int = 10        # iterations between checkpoints (and one at the end)
@@ -71,12 +77,19 @@ class TrainConfig:
     cor: CorConfig = field(default_factory=CorConfig)
     bc: BCConfig = field(default_factory=BCConfig)
 
+    def __post_init__(self) -> None:
+        if self.num_envs is None:
+            self.num_envs = default_num_envs(self.env_id)
+
     def validate(self) -> None:
         algos.get(self.algo)  # unknown algorithm → one line listing the known ones
         if int(self.steps) < 1:
             raise CorkitError(f"--steps must be at least 1 (got {self.steps})")
         if int(self.num_envs) < 1:
             raise CorkitError(f"--num-envs must be at least 1 (got {self.num_envs})")
+        limit = envs.spec(self.env_id).max_envs if self.env_id in envs.ids() else 0
+        if limit and int(self.num_envs) > limit:
+            raise CorkitError(f"--num-envs {self.num_envs}: task '{self.env_id}' allows {limit} per process")
         if self.cost_limit is not None and not (math.isfinite(self.cost_limit) and self.cost_limit >= 0):
             raise CorkitError(f"--cost-limit must be a finite number ≥ 0 (got {self.cost_limit})")
         if self.risk is not None and not 0.0 < self.risk <= 1.0:

@@ -258,3 +258,22 @@ def test_the_constraint_is_on_the_shaped_cost(tmp_path, monkeypatch, algo):
             assert (float(x["multiplier"]) > 1.0) == shaped
         if algo == "cpo":      # infeasible cases 0/1 vs feasible 2/3
             assert (float(x["case"]) <= 1.0) == shaped
+
+
+def test_num_envs_defaults_to_four_or_what_the_task_allows_per_process(tmp_path, monkeypatch):
+    from corkit import algos
+    from corkit.envs import registry
+    from corkit.envs.registry import EnvSpec
+    from corkit.envs.toy import ToyCMDP
+
+    assert algos.DEFAULT_NUM_ENVS == 4
+    assert TrainConfig(algo="trc", env_id="toy-cmdp", steps=10, out=str(tmp_path)).num_envs == 4
+    monkeypatch.setitem(registry._REGISTRY, "toy-single", EnvSpec(
+        id="toy-single", entry_point=ToyCMDP, obs_dim=2, act_dim=1, cost_threshold=0.25,
+        max_episode_steps=50, source="test", family="toy", max_envs=1))
+    single = TrainConfig(algo="trc", env_id="toy-single", steps=10, out=str(tmp_path))
+    assert single.num_envs == 1
+    single.validate()
+    with pytest.raises(CorkitError, match="^--num-envs 2: task 'toy-single' allows 1 per process$"):
+        TrainConfig(algo="trc", env_id="toy-single", steps=10, out=str(tmp_path), num_envs=2).validate()
+    assert registry.spec("metadrive-safe").max_envs == 1

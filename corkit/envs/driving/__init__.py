@@ -100,5 +100,5 @@ def make_metadrive_task(**kwargs):
 
 
 register(EnvSpec(id="metadrive-safe", entry_point=make_metadrive_task, obs_dim=259, act_dim=2,
-                 cost_threshold=0.02, max_episode_steps=1000, family="metadrive",
+                 cost_threshold=0.02, max_episode_steps=1000, family="metadrive", max_envs=1,
                  source="MetaDrive 0.4 SafeMetaDriveEnv (optional extra 'metadrive'; paper §V-C)"))
