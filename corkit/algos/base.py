@@ -56,8 +56,9 @@ class TrustRegionConfig(OnPolicyConfig):
     max_backtracks: int = 15
     # Critic steps on random 1000-sample subsets and Fisher-vector products on every 5th state
     # (baselines' TRPO shortcut) instead of the whole batch: the critic fits and the CG solves
-    # were 80 % of a 64×64 CPO / TRC update; 3 seeds × 1 M steps of TRC and CPO on point-goal1
-    # learn as well with them (TRC's total training CV 27 k against 35 k; docs/scale.md § Fast fits).
+    # were 80 % of a 64×64 CPO / TRC update; 1 M-step runs of TRC (3 seeds) and CPO (6) on
+    # point-goal1 learn as well with them (TRC's total training CV 27 k against 35 k; CPO within
+    # noise everywhere; docs/scale.md § Fast fits).
     value_sample: int = 1000
     fisher_subsample: int = 5       # 1: every state, as the reference code
 
