@@ -1,9 +1,10 @@
 """Experience collection on gymnasium vector envs, with CoR shaping and episode bookkeeping.
 
 * ``SyncVectorEnv``'s ``AutoresetMode.SAME_STEP`` (through :class:`SameStepVectorEnv`, which
-  batches only the info keys read here, ≈ 20 % cheaper per step): when an episode ends, the env is reset in
-  the same ``step`` call; the returned observation is the new episode's first one, and the
-  step's own final observation and info come in ``infos["final_obs"]`` / ``["final_info"]``.
+  batches only the info keys read here, ≈ 20 % cheaper per step): when an episode ends, the env
+  is reset in the same ``step`` call; the returned observation is the new episode's first one,
+  and the step's own final observation and info come in ``infos["final_obs"]`` /
+  ``["final_info"]``.
   So there is no dummy reset step in the rollout, the step's cost/violation are read from the
   final info, and a truncated step bootstraps from the final observation.
 * CoR shaping (when on) is applied to the finished rollout in one batched call.
