@@ -109,8 +109,6 @@ class PolicyChange:
     def kl_every(self, k: int) -> torch.Tensor:
         """Mean KL(π_old ‖ π) on every ``k``-th state (differentiable): the Fisher-vector
         products' KL, on a subsample when k > 1."""
-        if k <= 1:
-            return self()[1]
         new = self.policy.distribution(self.obs[::k])
         return gaussian_kl(self.old.loc[::k], self.old.scale[::k], new.loc, new.scale)
 

@@ -52,9 +52,14 @@ class BCConfig:
     content_hash: str | None = None  # filled in when the run starts
 
 
+def _max_envs(env_id: str) -> int:
+    """Instances of task ``env_id`` one process may hold (0: any number, or an unknown id)."""
+    return envs.spec(env_id).max_envs if env_id in envs.ids() else 0
+
+
 def default_num_envs(env_id: str) -> int:
     """:data:`corkit.algos.DEFAULT_NUM_ENVS`, or fewer for a task one process holds fewer of."""
-    limit = envs.spec(env_id).max_envs if env_id in envs.ids() else 0
+    limit = _max_envs(env_id)
     return min(algos.DEFAULT_NUM_ENVS, limit) if limit else algos.DEFAULT_NUM_ENVS
 
 
@@ -87,7 +92,7 @@ class TrainConfig:
             raise CorkitError(f"--steps must be at least 1 (got {self.steps})")
         if int(self.num_envs) < 1:
             raise CorkitError(f"--num-envs must be at least 1 (got {self.num_envs})")
-        limit = envs.spec(self.env_id).max_envs if self.env_id in envs.ids() else 0
+        limit = _max_envs(self.env_id)
         if limit and int(self.num_envs) > limit:
             raise CorkitError(f"--num-envs {self.num_envs}: task '{self.env_id}' allows {limit} per process")
         if self.cost_limit is not None and not (math.isfinite(self.cost_limit) and self.cost_limit >= 0):
