@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from corkit.algos import trust_region as tr
+from corkit.algos import critics, trust_region as tr
 from corkit.algos.buffers import Rollout, gae
 from corkit.algos.nets import (GaussianPolicy, ObsNormalizer, PolicyChange, RolloutActor, ValueNet,
                               load_modules_state, modules_state)
@@ -39,6 +39,7 @@ class OnPolicyConfig:
     value_sample: int = 0
     value_minibatch: int = 0        # > 0: instead, value_epochs passes over shuffled minibatches
     max_grad_norm: float = 0.0      # 0: no gradient clipping
+    stack_critics: bool = False     # fit all critics in one stacked step (corkit.algos.critics)
     normalize_obs: bool = True
     cost_limit: float = 0.025       # per-step threshold d; the constraint is J_C ≤ d / (1 − γ)
 
@@ -54,12 +55,12 @@ class TrustRegionConfig(OnPolicyConfig):
     cg_damping: float = 0.01
     line_decay: float = 0.8
     max_backtracks: int = 15
-    # Critic steps on random 1000-sample subsets and Fisher-vector products on every 5th state
-    # (baselines' TRPO shortcut) instead of the whole batch: the critic fits and the CG solves
-    # were 80 % of a 64×64 CPO / TRC update; 1 M-step runs of TRC (3 seeds) and CPO (6) on
-    # point-goal1 learn as well with them (TRC's total training CV 27 k against 35 k; CPO within
-    # noise everywhere; docs/scale.md § Fast fits).
-    value_sample: int = 1000
+    # Critic steps on random 250-sample subsets, all critics in one stacked step, and
+    # Fisher-vector products on every 5th state (baselines' TRPO shortcut) instead of the whole
+    # batch: the critic fits and the CG solves were 80 % of a 64×64 CPO / TRC update; 1 M-step
+    # runs of TRC and CPO learn as well with them (docs/scale.md § Fast fits).
+    value_sample: int = 250
+    stack_critics: bool = True
     fisher_subsample: int = 5       # 1: every state, as the reference code
 
 
@@ -130,37 +131,22 @@ class OnPolicyAlgorithm:
         self._phase_s["targets_s"] += time.perf_counter() - start
         return adv.reshape(-1), targets.reshape(-1)
 
-    def fit_critic(self, name: str, obs: torch.Tensor, targets: np.ndarray, epochs: int | None = None) -> float:
-        """Regress critic ``name`` onto ``targets`` (MSE/2) with ``value_epochs`` Adam steps on
-        random ``value_sample``-subsets (or passes over ``value_minibatch``-minibatches, or
-        the full batch); returns the loss on the whole batch before fitting."""
+    def fit_critics(self, obs: torch.Tensor, targets: dict[str, np.ndarray], epochs: int | None = None
+                    ) -> dict[str, float]:
+        """Regress each named critic onto its targets (MSE/2) with ``value_epochs`` Adam steps on
+        random ``value_sample``-subsets (or passes over ``value_minibatch``-minibatches, or the
+        full batch), one by one or (``stack_critics``) in one stacked step
+        (:mod:`corkit.algos.critics`); returns each one's loss on the whole batch before fitting."""
         c = self.config
         start = time.perf_counter()
-        net, opt = self.nets[name], self.optimizers[name]
-        y = torch.as_tensor(targets, dtype=torch.float32)
-        n = obs.shape[0]
-        mb = n if c.value_minibatch <= 0 else min(c.value_minibatch, n)
-        sample = c.value_sample if 0 < c.value_sample < n and c.value_minibatch <= 0 else 0
-        with torch.no_grad():
-            first_loss = float(0.5 * ((net(obs) - y) ** 2).mean())
-        for _ in range(c.value_epochs if epochs is None else epochs):
-            if sample:
-                idx = torch.randperm(n)[:sample]
-                batches = [(obs[idx], y[idx])]
-            elif mb >= n:  # full batch: the batch itself (indexing it by arange(n) copied it every epoch)
-                batches = [(obs, y)]
-            else:
-                order = torch.randperm(n)
-                batches = [(obs[idx], y[idx]) for idx in (order[s:s + mb] for s in range(0, n, mb))]
-            for x_b, y_b in batches:
-                loss = 0.5 * ((net(x_b) - y_b) ** 2).mean()
-                opt.zero_grad()
-                loss.backward()
-                if c.max_grad_norm > 0:
-                    torch.nn.utils.clip_grad_norm_(net.parameters(), c.max_grad_norm)
-                opt.step()
+        names = list(targets)
+        first = critics.fit_critics(
+            [(self.nets[k], self.optimizers[k]) for k in names], obs,
+            [torch.as_tensor(targets[k], dtype=torch.float32) for k in names],
+            critics.CriticFit(c.value_epochs if epochs is None else epochs, c.value_sample, c.value_minibatch,
+                              c.max_grad_norm, c.stack_critics))
         self._phase_s["critics_s"] += time.perf_counter() - start
-        return first_loss
+        return dict(zip(names, first))
 
     def take_phase_seconds(self, update_s: float) -> dict[str, float]:
         """The last update's seconds in targets (values + GAE), critic fits and the rest (the

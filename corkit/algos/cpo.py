@@ -44,7 +44,7 @@ class CPO(OnPolicyAlgorithm):
                                        torch.as_tensor(standardize(adv), dtype=torch.float32), cost_surrogate)
         stats["multiplier"] = stats["nu"]
         stats["cost_estimate"] = cost_mean
-        stats["value_loss"] = self.fit_critic("value", data["obs"], targets)
-        stats["cost_value_loss"] = self.fit_critic("cost_value", data["obs"], cost_targets)
+        losses = self.fit_critics(data["obs"], {"value": targets, "cost_value": cost_targets})
+        stats["value_loss"], stats["cost_value_loss"] = losses["value"], losses["cost_value"]
         self.finish_update(batch)
         return stats

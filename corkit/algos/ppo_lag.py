@@ -50,8 +50,7 @@ class PPOLag(OnPolicyAlgorithm):
         obs, actions = data["obs"], data["actions"]
         adv, targets = self.advantages(self.value, batch.rewards, data, batch)
         cost_adv, cost_targets = self.advantages(self.cost_value, batch.costs, data, batch)
-        value_loss = self.fit_critic("value", obs, targets)
-        cost_value_loss = self.fit_critic("cost_value", obs, cost_targets)
+        losses = self.fit_critics(obs, {"value": targets, "cost_value": cost_targets})
 
         lam = self.multiplier.value
         # Both advantages are centred and divided by the reward advantages' std (one common
@@ -81,7 +80,7 @@ class PPOLag(OnPolicyAlgorithm):
         cost_estimate = float(batch.costs.mean()) / (1.0 - c.gamma)
         new_lam = self.multiplier.update(cost_estimate, c.limit)
         self.finish_update(batch)
-        return {"kl": kl, "entropy": entropy, "value_loss": value_loss, "cost_value_loss": cost_value_loss,
+        return {"kl": kl, "entropy": entropy, "value_loss": losses["value"], "cost_value_loss": losses["cost_value"],
                 "multiplier": new_lam, "multiplier_used": lam, "cost_estimate": cost_estimate,
                 "actor_steps": float(actor_steps), "actor_loss": float(loss.detach()) if actor_steps else float("nan")}
 

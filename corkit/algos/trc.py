@@ -81,8 +81,8 @@ class TRC(OnPolicyAlgorithm):
         stats["multiplier"] = stats["nu"]
         stats["cost_estimate"] = cost_mean
         stats["cost_std_estimate"] = math.sqrt(max(var_mean, 0.0))
-        stats["value_loss"] = self.fit_critic("value", data["obs"], targets)
-        stats["cost_value_loss"] = self.fit_critic("cost_value", data["obs"], cost_targets)
-        stats["cost_std_loss"] = self.fit_critic("cost_std", data["obs"], var_targets**0.5)
+        losses = self.fit_critics(data["obs"], {"value": targets, "cost_value": cost_targets,
+                                                "cost_std": var_targets**0.5})
+        stats.update({f"{name}_loss": loss for name, loss in losses.items()})
         self.finish_update(batch)
         return stats

@@ -28,6 +28,6 @@ class TRPO(OnPolicyAlgorithm):
         adv, targets = self.advantages(self.value, batch.rewards, data, batch)
         stats = self.trust_region_step(data["obs"], data["actions"],
                                        torch.as_tensor(standardize(adv), dtype=torch.float32))
-        stats["value_loss"] = self.fit_critic("value", data["obs"], targets)
+        stats["value_loss"] = self.fit_critics(data["obs"], {"value": targets})["value"]
         self.finish_update(batch)
         return stats

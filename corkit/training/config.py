@@ -154,8 +154,9 @@ class TrainConfig:
 
 # Settings whose default changed after runs were written without them: a config.toml that lacks
 # one ran with the old value, so a resumed run keeps it (critic steps on the whole batch and
-# Fisher-vector products on every state before the trust-region family's fast fits, docs/scale.md).
-LEGACY_DEFAULTS = {"value_sample": 0, "fisher_subsample": 1}
+# Fisher-vector products on every state before the trust-region family's fast fits, critics fitted
+# one by one before stacked fits; docs/scale.md).
+LEGACY_DEFAULTS = {"value_sample": 0, "fisher_subsample": 1, "stack_critics": False}
 
 
 def _with_legacy_defaults(algo: str, overrides: dict) -> dict:
