@@ -151,6 +151,19 @@ def eval_bench(
                   f"{r['load_avg_after']:.2f} on {r['cpu_count']} CPUs (shared machine)")
 
 
+def _int_list(text: str, option: str, low: int) -> tuple[int, ...]:
+    """``"1,2,3"`` → (1, 2, 3); a one-line error for anything else."""
+    from corkit.errors import CorkitError
+
+    try:
+        values = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        values = ()
+    if not values or min(values) < low:
+        raise CorkitError(f"{option} '{text}': give comma-separated integers ≥ {low}")
+    return values
+
+
 def _threads(n: int) -> str:
     return f"{n} thread" + ("s" if n != 1 else "")
 
@@ -202,6 +215,40 @@ def bench_train(
     console.print(f"updates {r['update_share']:.0%} of training; CoR {r['cor_share_of_rollout']:.2%} of the rollout, "
                   f"{r['cor_us_per_step']:.1f} µs/step ({mark} the < 2 % target); "
                   f"{r['warmup_iterations']} warm-up iteration(s) left out")
+
+
+@app.command("critics")
+def critics_bench(
+    critics: Annotated[str, typer.Option("--critics", help="Comma-separated numbers of critics fitted together.")] = "1,2,3",
+    samples: Annotated[str, typer.Option("--samples", help="Comma-separated samples per step (0: the whole batch).")] = "250,1000,0",
+    batch: Annotated[int, typer.Option("--batch", min=1, help="States in the iteration's batch.")] = 4000,
+    obs_dim: Annotated[int, typer.Option("--obs-dim", min=1, help="State dimension (point-goal1: 24).")] = 24,
+    hidden: Annotated[int, typer.Option("--hidden", min=1, help="Units of the two hidden layers.")] = 64,
+    steps: Annotated[int, typer.Option("--steps", min=1, help="Adam steps per critic (value_epochs).")] = 80,
+    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed runs per cell (best is kept).")] = 3,
+    threads: Annotated[int, typer.Option("--threads", min=0, help="torch threads (0: torch's default).")] = 1,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of the table.")] = False,
+) -> None:
+    """One iteration's critic fits, all critics stacked in one step vs one by one."""
+    import torch
+
+    from corkit.benchmarks.critics import CriticBenchConfig, run_critic_bench
+    from corkit.cli.common import console, print_json, table
+
+    cfg = CriticBenchConfig(_int_list(critics, "--critics", low=1), _int_list(samples, "--samples", low=0),
+                            batch, obs_dim, hidden, steps, repeats)
+    if threads:
+        torch.set_num_threads(threads)
+    with console.status("bench critics: fitting"):
+        r = run_critic_bench(cfg)
+    if json_out:
+        print_json(r)
+        return
+    console.print(table(f"critic fits per iteration ({steps} Adam steps each, {hidden}×{hidden}, batch {batch}, "
+                        f"{_threads(torch.get_num_threads())}, best of {repeats})",
+                        ["critics", "samples per step", "one by one ms", "stacked ms", "× faster", "max weight gap"],
+                        [(row["critics"], row["sample"], row["one_by_one_ms"], row["stacked_ms"], row["speedup"],
+                          f"{row['max_weight_gap']:.1e}") for row in r["rows"]]))
 
 
 @app.command("envs")
