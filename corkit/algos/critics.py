@@ -111,7 +111,7 @@ def _stackable(critics: Sequence[tuple[ValueNet, torch.optim.Adam]]) -> bool:
 
 
 def _steps(net: ValueNet, opt: torch.optim.Adam) -> tuple[float, ...] | None:
-    """Each parameter's Adam step count (0 before the first step); None if they disagree in kind."""
+    """Each parameter's Adam step count (0 before the first step); None if a state has none."""
     states = [opt.state.get(p, {}) for p in net.parameters()]
     if any(s and "step" not in s for s in states):
         return None
@@ -134,7 +134,7 @@ def _fit_stacked(critics: Sequence[tuple[ValueNet, torch.optim.Adam]], obs: torc
     opt = torch.optim.Adam(stacked, **{key: v for key, v in critics[0][1].param_groups[0].items() if key != "params"})
     _stack_state(critics, stacked, opt)
 
-    whole = torch.stack([obs] * k)  # the whole-batch steps' input, built once
+    whole = torch.stack([obs] * k) if plans[0] and plans[0][0] is None else None  # whole-batch steps' input
     ys = [y.reshape(-1) for y in targets]
     for step in range(len(plans[0])):
         rows = [plan[step] for plan in plans]
