@@ -45,6 +45,6 @@ class CPO(OnPolicyAlgorithm):
         stats["multiplier"] = stats["nu"]
         stats["cost_estimate"] = cost_mean
         losses = self.fit_critics(data["obs"], {"value": targets, "cost_value": cost_targets})
-        stats["value_loss"], stats["cost_value_loss"] = losses["value"], losses["cost_value"]
+        stats.update({f"{name}_loss": loss for name, loss in losses.items()})
         self.finish_update(batch)
         return stats

@@ -97,17 +97,22 @@ def _stackable(critics: Sequence[tuple[ValueNet, torch.optim.Adam]]) -> bool:
     net0, opt0 = critics[0]
     kinds = [type(m) for m in net0.net]
     shapes = [p.shape for p in net0.parameters()]
-    settings = {k: v for k, v in opt0.param_groups[0].items() if k != "params"}
+    settings = _adam_settings(opt0)
     step0 = _steps(net0, opt0)
     for net, opt in critics:
         params = list(net.parameters())
         if (type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1
                 or [id(p) for p in opt.param_groups[0]["params"]] != [id(p) for p in params]
                 or [type(m) for m in net.net] != kinds or [p.shape for p in params] != shapes
-                or {k: v for k, v in opt.param_groups[0].items() if k != "params"} != settings
+                or _adam_settings(opt) != settings
                 or _steps(net, opt) != step0):
             return False
     return step0 is not None
+
+
+def _adam_settings(opt: torch.optim.Optimizer) -> dict:
+    """The hyperparameters of ``opt``'s (first) parameter group: lr, betas, eps, …"""
+    return {k: v for k, v in opt.param_groups[0].items() if k != "params"}
 
 
 def _steps(net: ValueNet, opt: torch.optim.Adam) -> tuple[float, ...] | None:
@@ -131,7 +136,7 @@ def _fit_stacked(critics: Sequence[tuple[ValueNet, torch.optim.Adam]], obs: torc
     for j in range(len(layers[0])):
         stacked.append(torch.stack([ls[j].weight.detach() for ls in layers]).requires_grad_())
         stacked.append(torch.stack([ls[j].bias.detach() for ls in layers]).unsqueeze(1).requires_grad_())
-    opt = torch.optim.Adam(stacked, **{key: v for key, v in critics[0][1].param_groups[0].items() if key != "params"})
+    opt = torch.optim.Adam(stacked, **_adam_settings(critics[0][1]))
     _stack_state(critics, stacked, opt)
 
     whole = torch.stack([obs] * k) if plans[0] and plans[0][0] is None else None  # whole-batch steps' input
