@@ -34,8 +34,10 @@ def train_command(
     store: Annotated[Optional[str], typer.Option("--store", help="Expert state store for --cor (stores/NAME).")] = None,
     allow_other_task_store: Annotated[bool, typer.Option("--allow-other-task-store", help="Accept a --store built from demonstrations of another task with the same observation size.")] = False,
     cor_mode: Annotated[str, typer.Option("--cor-mode", help="both (RewCostCoR), reward (RewCoR) or cost (CostCoR).")] = "both",
-    lambda_r: Annotated[float, typer.Option("--lambda-r", help="r' = r + λr·CoR.")] = 0.1,
-    lambda_c: Annotated[float, typer.Option("--lambda-c", help="c' = c + λc·CoR.")] = 0.01,
+    cor_shaping: Annotated[Optional[str], typer.Option("--cor-shaping", help="additive: r + λr·CoR(s) (the paper's, default); potential: r + γ·λr·CoR(s′) − λr·CoR(s), which keeps the task's optimal policy (and likewise for the cost).")] = None,
+    lambda_r: Annotated[str, typer.Option("--lambda-r", help="λr of the reward shaping (paper: 0.1), or auto: λr·(CoR's q95 − q05 on the store) = --lambda-fraction × the reward expert's reward a step.")] = "0.1",
+    lambda_c: Annotated[str, typer.Option("--lambda-c", help="λc of the cost shaping (paper: 0.01), or auto (with --lambda-r auto): λc = 0.1·λr, the paper's ratio.")] = "0.01",
+    lambda_fraction: Annotated[Optional[float], typer.Option("--lambda-fraction", help="With --lambda-r auto: the shaping's range a step as a fraction of the reward expert's reward a step (default 0.25).")] = None,
     bc_dataset: Annotated[Optional[str], typer.Option("--bc-dataset", help="Demonstrations NAME@V: add w·E_D\\[log π(a|s)] to the policy objective (sdac, offtrc, bc-sac).")] = None,
     bc_weight: Annotated[float, typer.Option("--bc-weight", help="w of the log-likelihood term.")] = 0.1,
     datasets_root: Annotated[Optional[str], typer.Option("--datasets-root", help="Where --bc-dataset is looked up (default $CORKIT_DATASETS or ./datasets).")] = None,
@@ -50,6 +52,7 @@ def train_command(
     from corkit.training import CorConfig, TrainConfig, resume as resume_run, train
     from corkit.training.config import BCConfig
     from corkit.training.config import parse_overrides
+    from corkit.training.shaping import DEFAULT_LAMBDA_FRACTION
 
     if resume is None:
         if algo is not None:
@@ -61,16 +64,24 @@ def train_command(
             raise CorkitError("--store is only used with --cor; add --cor to shape with CoR")
         if allow_other_task_store and not cor:
             raise CorkitError("--allow-other-task-store is only used with --cor --store")
+        if cor_shaping is not None and not cor:
+            raise CorkitError("--cor-shaping is only used with --cor; add --cor to shape with CoR")
+        lam_r, lam_c = _lambda("--lambda-r", lambda_r), _lambda("--lambda-c", lambda_c)
+        if lambda_fraction is not None and lam_r is not None:
+            raise CorkitError("--lambda-fraction is only used with --lambda-r auto")
         config = TrainConfig(
             algo=algo, env_id=env, steps=steps, seed=seed, out=out or f"runs/{algo}-{env}-s{seed}",
             num_envs=num_envs, cost_limit=cost_limit, risk=risk, checkpoint_every=checkpoint_every,
             tensorboard=tensorboard, torch_threads=threads, algo_overrides=parse_overrides(overrides),
-            cor=CorConfig(enabled=cor, store=store, mode=cor_mode, lambda_r=lambda_r, lambda_c=lambda_c,
-                          allow_other_task=allow_other_task_store),
+            cor=CorConfig(enabled=cor, store=store, mode=cor_mode, shaping=cor_shaping or "additive",
+                          lambda_r=0.0 if lam_r is None else lam_r, lambda_c=0.0 if lam_c is None else lam_c,
+                          lambda_auto_fraction=(DEFAULT_LAMBDA_FRACTION if lambda_fraction is None
+                                                else lambda_fraction) if lam_r is None else None,
+                          lambda_c_auto=lam_c is None, allow_other_task=allow_other_task_store),
             bc=BCConfig(dataset=bc_dataset, weight=bc_weight, root=datasets_root))
-    elif algo or env or cor or overrides or bc_dataset or allow_other_task_store:
-        raise CorkitError("--resume continues a run with its recorded config.toml; drop --algo/--env/--cor/--set "
-                          "(only --steps may change)")
+    elif algo or env or cor or overrides or bc_dataset or allow_other_task_store or cor_shaping:
+        raise CorkitError("--resume continues a run with its recorded config.toml; drop --algo/--env/--cor/"
+                          "--cor-shaping/--set (only --steps may change)")
 
     last: dict = {}
     bar = progress(transient=json_out)
@@ -104,3 +115,13 @@ def train_command(
     else:
         console.print("nothing to do: the run already reached its --steps", style="dim")
     console.print(f"run directory: {run_dir}", style="dim")
+
+
+def _lambda(flag: str, text: str) -> float | None:
+    """A λ option: a number, or None for ``auto`` (range checks come with the config)."""
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise CorkitError(f"{flag} expects a number or auto (got '{text}')") from None

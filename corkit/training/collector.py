@@ -7,7 +7,8 @@
   ``["final_info"]``.
   So there is no dummy reset step in the rollout, the step's cost/violation are read from the
   final info, and a truncated step bootstraps from the final observation.
-* CoR shaping (when on) is applied to the finished rollout in one batched call.
+* CoR shaping (when on) is applied to the finished rollout in one batched call
+  (:mod:`corkit.training.shaping`: additive or potential-based).
 * Acting is cheap per step: an algorithm with ``rollout_actor()`` (the on-policy family) hands
   a frozen acting function for the rollout (same numbers as ``act``, without its per-call
   overhead), and torch runs on one thread while the batch is small (≤
@@ -90,6 +91,66 @@ class EpisodeStats:
 
 
 @dataclass
+class RunningEpisodes:
+    """Raw sums of the episode running in each env (one entry per env), across rollouts."""
+
+    reward: np.ndarray
+    cost: np.ndarray
+    violations: np.ndarray
+    length: np.ndarray
+
+    @classmethod
+    def zeros(cls, n: int) -> "RunningEpisodes":
+        return cls(*(np.zeros(n) for _ in range(4)))
+
+    def add(self, rewards: np.ndarray, costs: np.ndarray, violations: np.ndarray) -> None:
+        self.reward += rewards
+        self.cost += costs
+        self.violations += violations
+        self.length += 1.0
+
+    def close(self, t: int, env: int) -> "FinishedEpisode":
+        """The episode of ``env`` ended at rollout row ``t``: its sums, and a fresh start."""
+        done = FinishedEpisode(t, env, float(self.reward[env]), float(self.cost[env]),
+                               int(self.violations[env]), int(self.length[env]))
+        for sums in (self.reward, self.cost, self.violations, self.length):
+            sums[env] = 0.0
+        return done
+
+
+@dataclass
+class FinishedEpisode:
+    t: int            # the rollout row of its last step
+    env: int
+    reward: float
+    cost: float
+    violations: int
+    length: int
+
+
+def episode_sums(values: np.ndarray, finished: list[FinishedEpisode], carried: np.ndarray) -> list[float]:
+    """Σ ``values`` (T, N) over each finished episode, in the order of ``finished``.
+
+    An episode that began in an earlier rollout adds ``carried[env]``, what it summed there;
+    ``carried`` is then updated in place to the sums of the episodes still running."""
+    totals = np.cumsum(values, axis=0)
+    last_end: dict[int, int] = {}  # env → the row its previous episode in this rollout ended at
+
+    def since_last_end(t: int, env: int) -> float:
+        prev = last_end.get(env)
+        return float(totals[t, env] - totals[prev, env]) if prev is not None \
+            else float(totals[t, env] + carried[env])
+
+    sums = []
+    for ep in finished:
+        sums.append(since_last_end(ep.t, ep.env))
+        last_end[ep.env] = ep.t
+    for env in range(values.shape[1]):
+        carried[env] = since_last_end(values.shape[0] - 1, env)
+    return sums
+
+
+@dataclass
 class CollectStats:
     episodes: list[EpisodeStats] = field(default_factory=list)
     steps: int = 0
@@ -134,8 +195,9 @@ class Collector:
             for env, count in zip(self.vec.envs, episode_counters):
                 env.episode = int(count)
         self.obs, _ = self.vec.reset()
-        self._acc = np.zeros((4, self.num_envs))  # running episodes: reward, cost, violations, length
-        self._cor_carry = np.zeros(self.num_envs)  # running episodes: CoR sum of earlier rollouts
+        self.running = RunningEpisodes.zeros(self.num_envs)
+        # the running episodes' sums of the shaping terms (F_r, F_c) from earlier rollouts
+        self._shaping_carried = np.zeros((2, self.num_envs))
         self._last_cor = np.zeros(0)
 
     def to_env(self, actions: np.ndarray) -> np.ndarray:
@@ -152,30 +214,28 @@ class Collector:
     def collect(self, algo, buffer: RolloutBuffer) -> CollectStats:
         """Fill ``buffer`` with ``T`` vector steps; CoR shaping is applied once at the end.
 
-        CoR depends only on the state s_t each action was taken in, so it is evaluated in one
-        batched call over all T·N collected states after the rollout (per-step calls on one or
-        a few states would cost more in call overhead than in arithmetic). Episode sums of
-        CoR come from a cumulative sum over each env's column; the part of an episode that
-        began in an earlier rollout is carried over in ``self._cor_carry``.
+        CoR depends only on states, so it is evaluated in one batched call over all T·N
+        collected states after the rollout (per-step calls on one or a few states would cost
+        more in call overhead than in arithmetic). Episode sums of the shaping terms come from
+        a cumulative sum over each env's column (:func:`episode_sums`).
         """
         stats = CollectStats()
         start = time.perf_counter()
         buffer.reset()
-        finished: list[tuple[int, int, np.ndarray]] = []  # (t, env, [reward, cost, violations, length])
+        finished: list[FinishedEpisode] = []
         with acting_threads(self.num_envs):
             self._steps(algo, buffer, stats, finished)
-        cor_sums = self._shape(buffer, finished)
-        for (t, i, a), cor_sum in zip(finished, cor_sums):
-            r_shaped, c_shaped = self.shaper.shape(a[0], a[1], cor_sum) if self.shaper else (a[0], a[1])
-            stats.episodes.append(EpisodeStats(float(a[0]), float(a[1]), int(a[2]), float(r_shaped),
-                                               float(c_shaped), int(a[3])))
+        shaped_r, shaped_c = self._shape(buffer, finished)
+        for ep, f_r, f_c in zip(finished, shaped_r, shaped_c):
+            stats.episodes.append(EpisodeStats(ep.reward, ep.cost, ep.violations, ep.reward + f_r,
+                                               ep.cost + f_c, ep.length))
         if self.shaper is not None:
             stats.cor_sum = float(self._last_cor.sum())
         stats.seconds = time.perf_counter() - start
         return stats
 
     def _steps(self, algo, buffer: RolloutBuffer, stats: CollectStats,
-               finished: list[tuple[int, int, np.ndarray]]) -> None:
+               finished: list[FinishedEpisode]) -> None:
         """Step the vector env until ``buffer`` is full (raw rewards and costs)."""
         n, act_dim = self.num_envs, self.act_dim
         explore = getattr(algo, "explore", None)
@@ -183,7 +243,7 @@ class Collector:
             maker = getattr(algo, "rollout_actor", None)
             act = maker() if maker is not None else algo.act
         unit_box = bool(np.all(self.action_low == -1.0) and np.all(self.action_high == 1.0))
-        acc, ones = self._acc, np.ones(n)
+        running = self.running
         clock, env_s, act_s = time.perf_counter, 0.0, 0.0
         while not buffer.full:
             obs = self.obs
@@ -213,39 +273,45 @@ class Collector:
                     true_next[i] = infos["final_obs"][i]
             t = buffer.pos
             buffer.add(obs, actions, rewards, costs, terminated, done, true_next, extras)
-            acc[0] += rewards
-            acc[1] += costs
-            acc[2] += violations
-            acc[3] += ones
+            running.add(rewards, costs, violations)
             stats.steps += n
             stats.raw_cost += float(costs.sum())
             stats.violations += int(violations.sum())
             if any_done:
                 for i in np.flatnonzero(done):
-                    finished.append((t, int(i), acc[:, i].copy()))
-                    acc[:, i] = 0.0
+                    finished.append(running.close(t, int(i)))
             self.obs = next_obs
         stats.env_s += env_s
         stats.act_s += act_s
 
-    def _shape(self, buffer: RolloutBuffer, finished: list[tuple[int, int, np.ndarray]]) -> list[float]:
-        """Add λr·CoR / λc·CoR to the buffer's rewards / costs; CoR sums of finished episodes."""
+    def _shape(self, buffer: RolloutBuffer, finished: list[FinishedEpisode]) -> tuple[list[float], list[float]]:
+        """Add the shaping terms (F_r, F_c) to the buffer's rewards and costs; their sums over
+        each finished episode (zeros without CoR)."""
         if self.shaper is None:
-            return [0.0] * len(finished)
+            return [0.0] * len(finished), [0.0] * len(finished)
         T, N = buffer.T, buffer.N
         cor = self.shaper.cor(buffer.obs.reshape(T * N, -1)).reshape(T, N)
         self._last_cor = cor
-        buffer.rewards, buffer.costs = self.shaper.shape(buffer.rewards, buffer.costs, cor)
-        csum = np.cumsum(cor, axis=0)
-        sums, last_end = [], {}
-        for t, i, _ in finished:
-            prev = last_end.get(i)
-            sums.append(float(csum[t, i] - (csum[prev, i] if prev is not None else -self._cor_carry[i])))
-            last_end[i] = t
-        for i in range(N):  # the running episodes' CoR so far
-            prev = last_end.get(i)
-            self._cor_carry[i] = csum[-1, i] - (csum[prev, i] if prev is not None else -self._cor_carry[i])
-        return sums
+        next_cor = None
+        if self.shaper.shaping == "potential":
+            next_cor = self._next_cor(buffer, cor)
+        f_r, f_c = self.shaper.terms(cor, next_cor, buffer.terminated)
+        buffer.rewards, buffer.costs = buffer.rewards + f_r, buffer.costs + f_c
+        return (episode_sums(f_r, finished, self._shaping_carried[0]),
+                episode_sums(f_c, finished, self._shaping_carried[1]))
+
+    def _next_cor(self, buffer: RolloutBuffer, cor: np.ndarray) -> np.ndarray:
+        """CoR(s_t+1) of every step. Within an episode s_t+1 is the next row's observation,
+        whose CoR is already known; only the last row and the rows where an episode ended
+        (whose s_t+1 is the final observation) need the store."""
+        next_cor = np.empty_like(cor)
+        next_cor[:-1] = cor[1:]
+        fresh = np.asarray(buffer.dones, bool).copy()
+        fresh[-1] = True
+        rows = np.flatnonzero(fresh.reshape(-1))
+        flat = next_cor.reshape(-1)
+        flat[rows] = self.shaper.cor(buffer.next_obs.reshape(buffer.T * buffer.N, -1)[rows])
+        return next_cor
 
     def close(self) -> None:
         self.vec.close()

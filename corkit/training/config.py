@@ -5,8 +5,10 @@ run directory's ``config.toml`` (written once at the start; everything needed to
 
     [run]   algo, env, seed, steps, num_envs, cost_limit, checkpoint_every, keep_checkpoints, …
     [algo]  every hyperparameter of the algorithm's Config dataclass, resolved
-    [cor]   enabled, store, content_hash, mode, lambda_r, lambda_c (allow_other_task_store
-            when ``--allow-other-task-store`` was given)
+    [cor]   enabled, store, content_hash, mode, shaping, lambda_r, lambda_c (the values used,
+            also when calibrated), lambda_auto_fraction / lambda_c_auto (when ``auto``),
+            allow_other_task_store (when ``--allow-other-task-store`` was given)
+    [cor_calibration]  what an automatic λr was computed from (q05, q95, reward a step)
     [env]   constructor overrides of the task (usually empty)
 
 ``TrainConfig.from_toml`` reads it back, so ``corkit train --resume`` (and a rerun) use
@@ -25,7 +27,7 @@ from typing import Any
 
 from corkit import algos, envs
 from corkit.errors import CorkitError
-from corkit.training.shaping import MODES
+from corkit.training.shaping import MODES, SHAPINGS
 
 
 @dataclass
@@ -33,8 +35,14 @@ class CorConfig:
     enabled: bool = False
     store: str | None = None
     mode: str = "both"          # both = RewCostCoR, reward = RewCoR, cost = CostCoR
+    shaping: str = "additive"   # additive (the paper's) or potential (γΦ(s′) − Φ(s), Φ = λ·CoR)
     lambda_r: float = 0.1
     lambda_c: float = 0.01
+    # `--lambda-r auto`: λr·(CoR spread on the store) = this fraction × the reward expert's reward
+    # a step, computed when the run starts (lambda_r then holds the result, `calibration` its inputs)
+    lambda_auto_fraction: float | None = None
+    lambda_c_auto: bool = False  # `--lambda-c auto`: λc = PAPER_LAMBDA_RATIO × λr
+    calibration: dict[str, float] | None = None
     content_hash: str | None = None  # filled in when the run starts
     stats_hash: str | None = None    # … and the fitted kernel's statistics (a refit changes CoR)
     kernel: str | None = None        # … and which kernel that is (paper, knn, classifier)
@@ -108,6 +116,16 @@ class TrainConfig:
             raise CorkitError(f"checkpoint_every must be at least 1 (got {self.checkpoint_every})")
         if self.cor.mode not in MODES:
             raise CorkitError(f"unknown --cor-mode '{self.cor.mode}'; known modes: {', '.join(MODES)}")
+        if self.cor.shaping not in SHAPINGS:
+            raise CorkitError(f"unknown --cor-shaping '{self.cor.shaping}'; known: {', '.join(SHAPINGS)}")
+        fraction = self.cor.lambda_auto_fraction
+        if fraction is not None and not (math.isfinite(fraction) and fraction > 0):
+            raise CorkitError(f"--lambda-fraction must be a finite number > 0 (got {fraction})")
+        if self.cor.lambda_c_auto and fraction is None:
+            raise CorkitError("--lambda-c auto follows a calibrated λr: pass --lambda-r auto too")
+        for flag, value in (("--lambda-r", self.cor.lambda_r), ("--lambda-c", self.cor.lambda_c)):
+            if not (math.isfinite(value) and value >= 0):
+                raise CorkitError(f"{flag} must be a finite number ≥ 0 or auto (got {value})")
         if self.bc.dataset is not None:
             if not (math.isfinite(self.bc.weight) and self.bc.weight > 0):
                 raise CorkitError(f"--bc-weight must be a finite number > 0 (got {self.bc.weight})")
@@ -138,10 +156,14 @@ class TrainConfig:
                            k: v for k, v in data.get("algo", {}).items() if k not in ("risk", "cost_limit")}),
                        env_overrides=dict(data.get("env", {})),
                        cor=CorConfig(enabled=bool(cor.get("enabled", False)), store=cor.get("store"),
-                                     mode=cor.get("mode", "both"), lambda_r=float(cor.get("lambda_r", 0.1)),
+                                     mode=cor.get("mode", "both"), shaping=cor.get("shaping", "additive"),
+                                     lambda_r=float(cor.get("lambda_r", 0.1)),
                                      lambda_c=float(cor.get("lambda_c", 0.01)),
                                      content_hash=cor.get("content_hash"), stats_hash=cor.get("stats_hash"),
                                      kernel=cor.get("kernel"),
+                                     lambda_auto_fraction=cor.get("lambda_auto_fraction"),
+                                     lambda_c_auto=bool(cor.get("lambda_c_auto", False)),
+                                     calibration=data.get("cor_calibration"),
                                      allow_other_task=bool(cor.get("allow_other_task_store", False))),
                        bc=BCConfig(dataset=bc.get("dataset"), weight=float(bc.get("weight", 0.1)),
                                    root=bc.get("root"), content_hash=bc.get("content_hash")))
@@ -312,13 +334,16 @@ def run_toml(config: TrainConfig, resolved_algo: Any, version: str) -> str:
         "algo": algo_table,
         "cor": {"enabled": config.cor.enabled, "store": config.cor.store, "content_hash": config.cor.content_hash,
                 "stats_hash": config.cor.stats_hash, "kernel": config.cor.kernel,
-                "mode": config.cor.mode, "lambda_r": float(config.cor.lambda_r),
-                "lambda_c": float(config.cor.lambda_c),
+                "mode": config.cor.mode, "shaping": config.cor.shaping,
+                "lambda_r": float(config.cor.lambda_r), "lambda_c": float(config.cor.lambda_c),
+                "lambda_auto_fraction": config.cor.lambda_auto_fraction,
+                "lambda_c_auto": True if config.cor.lambda_c_auto else None,
                 # recorded only when set: a resume keeps the override, other runs stay as they were
                 "allow_other_task_store": True if config.cor.allow_other_task else None},
         "bc": {"dataset": config.bc.dataset, "weight": float(config.bc.weight), "root": config.bc.root,
                "content_hash": config.bc.content_hash},
         "env": dict(config.env_overrides),
+        **({"cor_calibration": dict(config.cor.calibration)} if config.cor.calibration else {}),
     })
 
 

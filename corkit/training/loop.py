@@ -30,7 +30,7 @@ from corkit.training import checkpoint as ckpt
 from corkit.training.collector import Collector, CollectStats
 from corkit.training.config import TrainConfig, algo_config, run_toml
 from corkit.training.metrics import COLUMNS, MetricsLog
-from corkit.training.shaping import open_shaper
+from corkit.training.shaping import PAPER_LAMBDA_RATIO, open_shaper
 
 Callback = Callable[[dict], None]
 # Statistics that must be finite after every update (others are NaN by design for some algorithms).
@@ -179,11 +179,20 @@ class _Created:
 def _start(config: TrainConfig, acfg, collector: Collector, state: dict | None) -> _Run:
     """Open the CoR store, build the algorithm, write config.toml; restore a checkpoint."""
     if config.cor.enabled:
-        collector.shaper, store = open_shaper(
+        # a new run with `--lambda-r auto` calibrates λr on the store; a resumed one keeps its λ
+        auto = config.cor.lambda_auto_fraction if config.cor.calibration is None else None
+        collector.shaper, store, calibration = open_shaper(
             config.cor.store, collector.obs_dim, config.env_id, config.cor.mode, config.cor.lambda_r,
-            config.cor.lambda_c, expected_hash=config.cor.content_hash if state else None,
+            config.cor.lambda_c, shaping=config.cor.shaping, gamma=float(acfg.gamma),
+            auto_fraction=auto, auto_lambda_c=config.cor.lambda_c_auto,
+            expected_hash=config.cor.content_hash if state else None,
             expected_stats_hash=config.cor.stats_hash if state else None,
             allow_other_task=config.cor.allow_other_task)
+        if calibration is not None:
+            config.cor.calibration = dataclasses.asdict(calibration)
+            config.cor.lambda_r = calibration.lambda_r
+            if config.cor.lambda_c_auto:
+                config.cor.lambda_c = PAPER_LAMBDA_RATIO * calibration.lambda_r
         config.cor.content_hash = store.content_hash
         config.cor.stats_hash = getattr(store, "stats_hash", None)
         config.cor.kernel = getattr(store, "kernel_name", None)

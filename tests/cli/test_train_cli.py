@@ -70,3 +70,34 @@ def test_risk_reaches_trc(cli, tmp_path):
     line = one_error_line(cli("train", "--algo", "trc", "--env", "toy-cmdp", "--steps", "100", "--risk", "2",
                               "--out", tmp_path / "x"))
     assert "--risk (CVaR level α) must lie in (0, 1]" in line
+
+
+def test_cor_shaping_and_lambda_flags(cli, tmp_path, monkeypatch):
+    class Store2:
+        dim, content_hash, path = 2, "1" * 64, "stores/toy"
+        episodes = None  # no reward-expert episodes: nothing to calibrate against
+
+        def cor(self, s):
+            return np.full(len(s), 0.5, np.float32)
+
+    monkeypatch.setattr(shaping, "open_store", lambda path: Store2())
+    base = ["train", "--algo", "trpo", "--env", "toy-cmdp", "--steps", "100", *TINY]
+    line = one_error_line(cli(*base, "--cor", "--store", "s", "--cor-shaping", "ng", "--out", tmp_path / "a"))
+    assert "unknown --cor-shaping 'ng'; known: additive, potential" in line
+    line = one_error_line(cli(*base, "--cor-shaping", "potential", "--out", tmp_path / "b"))
+    assert "--cor-shaping is only used with --cor" in line
+    line = one_error_line(cli(*base, "--cor", "--store", "s", "--lambda-r", "auto", "--out", tmp_path / "c"))
+    assert "--lambda-r auto needs the reward expert's episode returns" in line
+    assert not (tmp_path / "c").exists()  # refused before the run wrote anything
+    line = one_error_line(cli(*base, "--lambda-r", "nan", "--out", tmp_path / "d"))
+    assert "--lambda-r must be a finite number ≥ 0 or auto (got nan)" in line
+    line = one_error_line(cli(*base, "--cor", "--store", "s", "--lambda-r", "big", "--out", tmp_path / "e"))
+    assert "--lambda-r expects a number or auto (got 'big')" in line
+    line = one_error_line(cli(*base, "--cor", "--store", "s", "--lambda-c", "auto", "--out", tmp_path / "f"))
+    assert "--lambda-c auto follows a calibrated λr" in line
+    run = tmp_path / "pot"
+    res = cli(*base, "--cor", "--store", "s", "--cor-shaping", "potential", "--out", run)
+    assert res.exit_code == 0, res.output
+    assert 'shaping = "potential"' in (run / "config.toml").read_text()
+    line = one_error_line(cli("train", "--resume", run, "--cor-shaping", "additive"))
+    assert "--resume continues a run with its recorded config.toml" in line

@@ -111,7 +111,7 @@ def test_cor_shapes_with_the_state_the_action_was_taken_in(tmp_path, fake_store,
                      cor=CorConfig(enabled=True, store="stores/fake", mode=mode, lambda_r=0.1, lambda_c=0.01)))
     cfg = tomllib.loads((run / "config.toml").read_text())
     assert cfg["cor"] == {"enabled": True, "store": "stores/fake", "content_hash": fake_store.content_hash,
-                          "mode": mode, "lambda_r": 0.1, "lambda_c": 0.01}
+                          "mode": mode, "shaping": "additive", "lambda_r": 0.1, "lambda_c": 0.01}
     for x in rows(run):
         assert float(x["ep_reward_shaped"]) - float(x["ep_reward"]) == pytest.approx(dr * 24.5, abs=1e-4)
         assert float(x["ep_cost_shaped"]) - float(x["ep_cost"]) == pytest.approx(dc * 24.5, abs=1e-4)
