@@ -21,6 +21,7 @@ from corkit.errors import CorkitError
 from corkit.pipeline.commands import CommandTable
 from corkit.pipeline.spec import Pipeline
 from corkit.pipeline.stage import Stage
+from corkit.pipeline.published import Published
 from corkit.pipeline.state import State, move_aside, resolve, stage_key
 
 
@@ -140,6 +141,9 @@ class _Execution:
         self.outputs: dict[str, str | None] = {n: e.get("output") for n, e in self.state.stages.items()}
         self.prints: dict[str, str | None] = {n: e.get("fingerprint") for n, e in self.state.stages.items()}
         self.failed: list[str] = []  # stages whose job failed, in the order they failed
+        # results = "…": finished runs publish their small files; a sweep resumes from them
+        self.published = Published(pipe) if pipe.results is not None else None
+        self.restorable = self.published.restorable(self.selected) if self.published else set()
 
     def notify(self) -> None:
         if self.on_update:
@@ -165,6 +169,16 @@ class _Execution:
         prev = self.state.stages.get(name)
         if name not in self.forced and prev and prev.get("key") == key and self.table.still_valid(st, opts, prev):
             res.status, res.output, res.seconds, res.message = "cached", prev.get("output"), 0.0, "inputs unchanged"
+            if self.published is not None and not self.dry:
+                self.published.publish(name, prev.get("output"))  # a run finished before publishing
+            self.notify()
+            return None
+        if name not in self.forced and name in self.restorable:
+            res.status, res.seconds, res.message = "cached", 0.0, f"from {self.pipe.results}"
+            if self.dry:
+                res.output = str(self.pipe.root / self.published.stages[name]["output"])
+            else:
+                self.restore(name, key, opts)
             self.notify()
             return None
         if self.dry:
@@ -173,6 +187,21 @@ class _Execution:
             self.prints[name] = f"pending:{key}"  # downstream keys would change: upstream unknown
             return None
         return self.begin(name, opts, args, key, prev)
+
+    def restore(self, name: str, key: str, opts: dict) -> None:
+        """Take a published stage's files instead of running it (a local output in the way is
+        moved aside first, never overwritten) and record it as done."""
+        st = self.pipe.stages[name]
+        art = self.table.artefact(st)
+        created = Path(str(art.creates(opts))) if art and art.creates(opts) else None
+        if created is not None and not self.published.only_published(created):
+            move_aside(self.pipe.root, name, created)  # a local attempt (checkpoints): kept, not mixed in
+        out = self.published.restore(name)
+        self.results[name].output = self.outputs[name] = out
+        self.prints[name] = self.published.fingerprint(name)
+        self.state.record(name, {"key": key, "output": out, "fingerprint": self.prints[name],
+                                 "restored_from": str(self.pipe.results),
+                                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
 
     def resolve_inputs(self, name: str) -> tuple[dict, list] | None:
         """The stage's options and arguments with ``@STAGE`` replaced by upstream outputs."""
@@ -229,6 +258,8 @@ class _Execution:
         self.state.record(name, {"key": job.key, "output": out, "fingerprint": self.prints[name],
                                  "command": shlex.join(argv), "seconds": round(res.seconds, 3),
                                  "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        if self.published is not None:
+            self.published.publish(name, out)
         self.notify()
 
     def failure(self) -> CorkitError:

@@ -67,7 +67,8 @@ def load(path: str | Path, *, commands: CommandTable, scale: float = 1.0,
     table = commands
     for st in stages.values():
         table.validate(st)
-    return Pipeline(name, path, Path(variables["root"]), stages, order)
+    results = _substitute(str(head["results"]), variables, f"{path}: results") if "results" in head else None
+    return Pipeline(name, path, Path(variables["root"]), stages, order, Path(results) if results else None)
 
 
 # the [pipeline] table: key → (what it holds, check)
@@ -76,6 +77,8 @@ _HEAD_KEYS = {
     "root": ("a string (a folder)", lambda v: isinstance(v, str) and v != ""),
     "scale": ("a list of option names, e.g. [\"steps\", \"episodes\"]",
               lambda v: isinstance(v, list) and all(isinstance(k, str) for k in v)),
+    "results": ("a string (a folder to publish finished runs' small files to)",
+                lambda v: isinstance(v, str) and v != ""),
 }
 
 

@@ -39,6 +39,7 @@ class Pipeline:
     root: Path
     stages: dict[str, Stage]  # in file order
     order: list[str]  # dependency order
+    results: Path | None = None  # where finished runs publish their small files (corkit.pipeline.published)
 
     def expand(self, name: str) -> list[str]:
         """A stage name, or a matrix stage's name for all its expansions (``agent`` →
