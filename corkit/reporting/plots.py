@@ -6,14 +6,15 @@ contributes only inside its own logged range (NaN outside, no extrapolation). Th
 mean over the seeds present at a step, the shaded band mean ± std (ddof = 1) where at least
 two seeds are present. Figures are drawn with matplotlib's object API on the Agg canvas (no
 display, no pyplot global state) and saved as PNG and SVG (SVG without a date, so a report
-of unchanged runs is byte-identical).
+of unchanged runs is byte-identical). A report with a baseline draws one figure per algorithm
+of a task: its cells in colour, its baselines (``highlight``) in black and grey.
 """
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Sequence
+from typing import Collection, Sequence
 
 import numpy as np
 
@@ -69,8 +70,10 @@ def slug(text: str) -> str:
 
 
 def learning_curves(groups: Sequence[tuple[str, Sequence[RunRecord]]], env: str,
-                    cost_threshold: float | None, out_dir: Path) -> list[Path]:
-    """Draw the 2×2 panel figure of one task; returns the PNG and SVG paths."""
+                    cost_threshold: float | None, out_dir: Path, name: str | None = None,
+                    title: str | None = None, highlight: Collection[str] = ()) -> list[Path]:
+    """Draw the 2×2 panel figure of one task (``learning_curves_<name or env>``); groups whose
+    label is in ``highlight`` are drawn in black / grey, thicker. Returns the PNG and SVG paths."""
     import matplotlib
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -81,18 +84,24 @@ def learning_curves(groups: Sequence[tuple[str, Sequence[RunRecord]]], env: str,
     fig = Figure(figsize=(11, 7.5), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, 2).ravel()
-    colors = matplotlib.colormaps["tab10"]
-    for ax, (column, title, threshold) in zip(axes, CURVES):
-        for g, (label, runs) in enumerate(groups):
+    palette = matplotlib.colormaps["tab10"]
+    styles, coloured, greys = [], 0, ["black", "dimgray", "darkgray"]
+    for label, _ in groups:  # (colour, line width): baselines in greys, the cells in tab10
+        if label in highlight:
+            styles.append((greys[min(len(greys) - 1, sum(s[1] > 2 for s in styles))], 2.4))
+        else:
+            styles.append((palette(coloured % 10), 1.6))
+            coloured += 1
+    for ax, (column, panel, threshold) in zip(axes, CURVES):
+        for (label, runs), (color, lw) in zip(groups, styles):
             mean, std, _ = band(on_grid(runs, column, grid))
             if np.all(np.isnan(mean)):
                 continue
-            color = colors(g % 10)
-            ax.plot(grid, mean, color=color, lw=1.6, label=f"{label} (n={len(runs)})")
-            ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+            ax.plot(grid, mean, color=color, lw=lw, label=f"{label} (n={len(runs)})")
+            ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.15, lw=0)
         if threshold and cost_threshold is not None:
             ax.axhline(cost_threshold, color="black", ls="--", lw=1.0, label=f"threshold d = {cost_threshold:g}")
-        ax.set_title(title)
+        ax.set_title(panel)
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
     legend: dict[str, object] = {}
@@ -101,10 +110,10 @@ def learning_curves(groups: Sequence[tuple[str, Sequence[RunRecord]]], env: str,
             legend.setdefault(text, handle)
     handles, labels = list(legend.values()), list(legend)
     if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncols=min(4, len(handles)), frameon=False)
-    fig.suptitle(f"{env}: mean ± std over seeds")
+        fig.legend(handles, labels, loc="outside lower center", ncols=min(3, len(handles)), frameon=False)
+    fig.suptitle(f"{title or env}: mean ± std over seeds")
     out_dir.mkdir(parents=True, exist_ok=True)
-    stem = out_dir / f"learning_curves_{slug(env)}"
+    stem = out_dir / f"learning_curves_{slug(name or env)}"
     paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
     with matplotlib.rc_context({"svg.hashsalt": "corkit"}):
         for path, kwargs in ((paths[0], {"dpi": 110}), (paths[1], {"metadata": {"Date": None}})):

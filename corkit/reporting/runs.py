@@ -1,10 +1,17 @@
-"""Reading run directories for reports: ``config.toml``, ``metrics.csv`` and ``eval.json``.
+"""Reading run directories for reports: ``config.toml``, ``metrics.csv``, ``eval.json`` and
+``eval-sampled.json``.
 
 A run's final numbers (:meth:`RunRecord.final`) come from ``eval.json`` when the run was
 evaluated on its own task (mean over the evaluation episodes, source ``eval``), otherwise from
 the training log: the mean of ``ep_reward`` / ``ep_cost`` / ``ep_violations`` over the final
-10 % of iterations (at least one row; source ``train``). ``Total CV (training)`` is always the
-last ``total_violations`` of the training log: the violations summed over all training steps.
+10 % of iterations (at least one row; source ``train``). Whatever the source, ``Train cost`` is
+the mean ``ep_cost`` of that final window and ``Total CV (training)`` the last
+``total_violations`` of the training log (the violations summed over all training steps).
+``eval-sampled.json`` (an evaluation with sampled actions, the schema of ``eval.json``) adds
+``Reward (sampled)`` and ``Cost (sampled)``.
+
+``checkpoints/`` is optional: a results copy of a run (config.toml, metrics.csv, eval*.json)
+reports like the run itself; the stale-evaluation check only runs where checkpoints exist.
 """
 
 from __future__ import annotations
@@ -34,6 +41,16 @@ ALGO_LABELS = {
     "bc-sac": "BC-SAC",
 }
 COR_LABELS = {"both": "+CoR", "reward": "+RewCoR", "cost": "+CostCoR"}
+EVAL_FILE, SAMPLED_FILE = "eval.json", "eval-sampled.json"
+# [cor] settings: a run without CoR has none of them (its value is None); a CoR run that does
+# not record one (written before it existed, or TOML leaving out a None) gets its default
+# (shaping: additive) or None (kernel: recorded since kernels could be chosen)
+COR_SETTINGS = ("mode", "shaping", "kernel", "lambda_r", "lambda_c", "store", "content_hash",
+                "stats_hash", "lambda_auto_fraction", "lambda_c_auto", "allow_other_task_store")
+COR_DEFAULTS: dict[str, Any] = {"shaping": "additive"}
+# how a --group-by key reads in a row label: a format for its value, "" for the value alone
+KEY_LABELS = {"cost_limit": "d={}", "cor.lambda_r": "λr={}", "cor.lambda_c": "λc={}",
+              "cor.kernel": "", "cor.shaping": ""}
 
 
 @dataclass
@@ -42,6 +59,7 @@ class RunRecord:
     config: dict[str, Any]
     metrics: pd.DataFrame
     eval: dict[str, Any] | None
+    eval_sampled: dict[str, Any] | None = None
 
     @property
     def name(self) -> str:
@@ -77,11 +95,23 @@ class RunRecord:
 
     def value(self, key: str) -> Any:
         """A ``--group-by`` key: ``cor`` → (enabled, mode); run settings by name (``seed``,
-        ``cost_limit``); anything else as a dotted path into config.toml (``cor.mode``)."""
+        ``cost_limit``); anything else as a dotted path into config.toml (``cor.mode``).
+
+        A CoR setting (``cor.kernel``, ``cor.lambda_r``, …) is None for a run without CoR (it
+        does not apply, whatever the file recorded), so runs without CoR form one group; a CoR
+        run that predates a setting gets its default (``cor.shaping`` → additive)."""
         if key == "cor":
             return self.cor
         if key in self.run_table and not isinstance(self.run_table[key], dict):
             return self.run_table[key]
+        table = self.config.get("cor")
+        table = table if isinstance(table, dict) else {}
+        sub = key[4:] if key.startswith("cor.") else None
+        if sub is not None and sub != "enabled" and (sub in COR_SETTINGS or sub in table):
+            if not self.cor[0]:
+                return None
+            if sub not in table:
+                return COR_DEFAULTS.get(sub)
         node: Any = self.config
         for part in key.split("."):
             if not isinstance(node, dict) or part not in node:
@@ -94,29 +124,56 @@ class RunRecord:
         tables = [f"{k}.…" for k, v in self.config.items() if isinstance(v, dict) and k != "run"]
         return sorted({"cor", *scalars}) + sorted(tables)
 
-    def final(self, source: str) -> dict[str, float | None]:
-        """Final reward, cost, violations (+ eval-only metrics) and total training CV."""
+    def final_window(self) -> dict[str, float | None]:
+        """Means of ``ep_reward`` / ``ep_cost`` / ``ep_violations`` over the training log's last
+        FINAL_WINDOW share of rows (at least one); None where no episode ended in the window."""
+        n = len(self.metrics)
+        tail = self.metrics.iloc[n - max(1, math.ceil(FINAL_WINDOW * n)):]
         out: dict[str, float | None] = {}
+        for key, col in TRAIN_COLUMNS.items():
+            value = float(tail[col].mean()) if col in tail.columns and n else math.nan
+            out[key] = None if math.isnan(value) else value
+        return out
+
+    def final(self, source: str) -> dict[str, float | None]:
+        """Final reward, cost, violations (+ eval-only metrics), the sampled evaluation's
+        reward and cost, the training window's cost and the total training CV."""
+        out: dict[str, float | None] = {}
+        window = self.final_window()
         if source == "eval":
             assert self.eval is not None
             for key in ("reward", "cost", "violations", *EVAL_ONLY):
                 out[key] = (self.eval.get(key) or {}).get("mean")
         else:
-            n = len(self.metrics)
-            tail = self.metrics.iloc[n - max(1, math.ceil(FINAL_WINDOW * n)):]
-            for key, col in TRAIN_COLUMNS.items():
-                value = float(tail[col].mean()) if col in tail.columns and n else math.nan
-                out[key] = None if math.isnan(value) else value  # no episode ended in the window
+            out.update(window)
             for key in EVAL_ONLY:
                 out[key] = None
+        sampled = self.eval_sampled or {}
+        out["reward_sampled"] = (sampled.get("reward") or {}).get("mean")
+        out["cost_sampled"] = (sampled.get("cost") or {}).get("mean")
+        out["train_cost"] = window["cost"]
         col = self.metrics.get("total_violations")
         col = col.dropna() if col is not None else None
         out["total_cv"] = float(col.iloc[-1]) if col is not None and len(col) else None
         return out
 
 
+def value_text(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def key_text(key: str, value: Any) -> str:
+    """One --group-by key in a label: ``d=0.0204``, ``λr=0.1``, ``classifier``, ``seed=3``;
+    "" for a setting that does not apply (None: a CoR setting of a run without CoR)."""
+    if value is None:
+        return ""
+    form = KEY_LABELS.get(key, key + "={}")
+    return form.format(value_text(value)) if form else value_text(value)
+
+
 def group_label(record: RunRecord, keys: Iterable[str]) -> str:
-    """Row label of a group: ``PPO-Lag+CoR``, ``TRC seed=3``, …"""
+    """Row label of a group: ``PPO-Lag+CoR``, ``TRC seed=3``,
+    ``TRC+CoR classifier potential λr=0.1``, ``TRC d=0.0204``, …"""
     head, rest = "", []
     for key in keys:
         if key == "algo":
@@ -125,7 +182,7 @@ def group_label(record: RunRecord, keys: Iterable[str]) -> str:
             enabled, mode = record.cor
             head = head + (COR_LABELS.get(mode, f"+CoR({mode})") if enabled else "")
         elif key != "env":  # tables and figures are per task already
-            rest.append(f"{key}={record.value(key)}")
+            rest.append(key_text(key, record.value(key)))
     return " ".join(p for p in [head, *rest] if p) or "all runs"
 
 
@@ -177,22 +234,23 @@ def _read_metrics(path: Path) -> pd.DataFrame:
     return frame.sort_values("env_steps", kind="stable").reset_index(drop=True)
 
 
-def _read_eval(path: Path, env: str) -> dict[str, Any] | None:
-    file = path / "eval.json"
+def _read_eval(path: Path, env: str, name: str = EVAL_FILE) -> dict[str, Any] | None:
+    file = path / name
     if not file.is_file():
         return None
+    again = (f"corkit eval --run {path}" if name == EVAL_FILE else
+             f"corkit eval --run {path} --stochastic --no-save --out {file}")
     try:
         payload = json.loads(file.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:  # UnicodeDecodeError is a ValueError
-        raise CorkitError(f"cannot read {file}: {str(exc).splitlines()[0]}; re-run corkit eval --run {path}") from None
+        raise CorkitError(f"cannot read {file}: {str(exc).splitlines()[0]}; re-run {again}") from None
     if not isinstance(payload, dict) or any(
             not isinstance(payload.get(k, {}), dict) or not _number_or_none(payload.get(k, {}).get("mean"))
             for k in ("reward", "cost", "violations", *EVAL_ONLY)):
-        raise CorkitError(f"{file} is damaged (not an eval payload of per-metric means); re-run "
-                          f"corkit eval --run {path}")
+        raise CorkitError(f"{file} is damaged (not an eval payload of per-metric means); re-run {again}")
     if payload.get("env") != env:
         raise CorkitError(f"{file} evaluates task '{payload.get('env')}' but the run trained on "
-                          f"'{env}'; re-run corkit eval --run {path}")
+                          f"'{env}'; re-run {again}")
     return payload
 
 
@@ -210,16 +268,25 @@ def load_run(path: Path) -> RunRecord:
                           f"not a corkit run")
     record.metrics = _read_metrics(path)
     record.eval = _read_eval(path, record.env)
+    record.eval_sampled = _read_eval(path, record.env, SAMPLED_FILE)
     return record
 
 
-def stale_eval(record: RunRecord) -> str | None:
-    """A warning when eval.json evaluated an older checkpoint than the run's newest one."""
-    if record.eval is None or not record.eval.get("checkpoint"):
-        return None
-    newest = sorted(p.name for p in (record.path / "checkpoints").glob("*.pt"))
-    evaluated = Path(record.eval["checkpoint"]).name
-    if newest and evaluated.endswith(".pt") and evaluated != newest[-1]:
-        return (f"{record.path / 'eval.json'} evaluates {evaluated} but the newest checkpoint is "
-                f"{newest[-1]}; re-run corkit eval --run {record.path}")
-    return None
+def stale_eval(record: RunRecord) -> list[str]:
+    """Warnings for eval.json / eval-sampled.json evaluating an older checkpoint than the run's
+    newest one. A run without checkpoints/ (a results copy: config.toml, metrics.csv, eval*.json)
+    has nothing to compare with and gets none: the evaluation is all there is of its policy."""
+    folder = record.path / "checkpoints"
+    newest = sorted(p.name for p in folder.glob("*.pt")) if folder.is_dir() else []
+    if not newest:
+        return []
+    out = []
+    for name, payload in ((EVAL_FILE, record.eval), (SAMPLED_FILE, record.eval_sampled)):
+        if payload is None or not isinstance(payload.get("checkpoint"), str) or not payload["checkpoint"]:
+            continue
+        evaluated = Path(payload["checkpoint"]).name
+        if evaluated.endswith(".pt") and evaluated != newest[-1]:
+            again = "" if name == EVAL_FILE else " --stochastic --no-save --out " + str(record.path / name)
+            out.append(f"{record.path / name} evaluates {evaluated} but the newest checkpoint is "
+                       f"{newest[-1]}; re-run corkit eval --run {record.path}{again}")
+    return out

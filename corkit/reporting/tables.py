@@ -2,17 +2,21 @@
 
 Rows: one per group of runs (the ``--group-by`` keys, default ``algo,cor``), plus optional expert
 rows from datasets. Cells are mean ± std over the group's seeds (std with ddof = 1; a lone seed
-shows its mean only). Columns: ``Reward | Cost (≤ d·T) | CV | Total CV (training)`` always;
-``Score``, ``Success``, ``Crash``, ``Out of road`` too when every row of the table has them
-(i.e. all runs were evaluated with ``corkit eval``).
+shows its mean only), and carry the 95 % Student-t interval of the mean over seeds (``ci95``,
+:func:`corkit.intervals.t_interval`; None for a lone seed) and the per-seed values. Columns:
+``Reward | Cost (≤ d·T) | CV | Total CV (training)`` always; ``Train cost`` (the training
+window's mean episode cost) when the runs' logs have it and ``Reward (sampled) | Cost
+(sampled)`` when a run has ``eval-sampled.json``; ``Score``, ``Success``, ``Crash``, ``Out of
+road`` when every row of the table has them (i.e. all runs were evaluated with ``corkit eval``).
 
 Tables are per task. A group whose runs trained on different tasks is refused with an error
 (add ``env`` to ``--group-by`` to split them) — averaging across tasks would be meaningless.
 
 Best values (bold): higher is better for reward, score and success; lower for cost, CV, total
 CV, crash and out-of-road. Like the paper, each algorithm is compared with its own CoR variants
-(rows that differ only in the ``cor`` key) when such pairs exist; otherwise all agent rows of
-the table are compared. Only rows within the cost budget (mean cost ≤ d·T) can be best — a
+(rows that differ only in the ``cor`` key, the CoR settings such as ``cor.kernel`` and, with a
+``--baseline``, the baseline's keys) when such pairs exist; otherwise all agent rows of the
+table are compared. Only rows within the cost budget (mean cost ≤ d·T) can be best — a
 high reward bought by breaking the constraint is not a result — so a comparison whose rows all
 exceed the budget has no bold value. Expert rows are never marked. Nothing is bold in a column
 with fewer than two comparable values or where they are all equal; ties for best are all bold.
@@ -30,6 +34,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from corkit.errors import CorkitError
+from corkit.intervals import t_interval
 from corkit.reporting.format import cost_label, fmt_mean_std
 from corkit.reporting.runs import RunRecord, group_label, stale_eval
 
@@ -40,12 +45,16 @@ class Column:
     label: str
     higher_is_better: bool
     always: bool = False
+    agent_only: bool = False  # shown when any agent row has it (expert rows never do)
 
 
 COLUMNS = (
     Column("reward", "Reward", True, always=True),
     Column("cost", "Cost", False, always=True),
     Column("violations", "CV", False, always=True),
+    Column("reward_sampled", "Reward (sampled)", True, agent_only=True),
+    Column("cost_sampled", "Cost (sampled)", False, agent_only=True),
+    Column("train_cost", "Train cost", False, agent_only=True),
     Column("total_cv", "Total CV (training)", False, always=True),
     Column("score", "Score", True),
     Column("success_rate", "Success", True),
@@ -65,6 +74,10 @@ class Row:
     runs: list[str] = field(default_factory=list)
     seeds: list[Any] = field(default_factory=list)
     best: set[str] = field(default_factory=set)
+    values: dict[str, list[float]] = field(default_factory=dict)  # column → per-seed values
+    algo: str = ""
+    settings: dict[str, Any] = field(default_factory=dict)  # --group-by key → the group's value
+    baseline: bool = False  # matches every --baseline condition
 
 
 @dataclass
@@ -82,11 +95,18 @@ def _hashable(value: Any) -> Any:
     return tuple(value) if isinstance(value, list) else value
 
 
-def _cell(values: Sequence[float | None]) -> dict[str, float | None]:
-    x = np.asarray([v for v in values if v is not None and not math.isnan(v)], dtype=np.float64)
+def present(values: Sequence[float | None]) -> list[float]:
+    return [float(v) for v in values if v is not None and not math.isnan(v)]
+
+
+def _cell(values: Sequence[float | None]) -> dict[str, Any]:
+    """mean, std (ddof = 1), n and the 95 % Student-t interval of the mean (None below 2 values)."""
+    x = np.asarray(present(values), dtype=np.float64)
     if x.size == 0:
-        return {"mean": None, "std": None, "n": 0}
-    return {"mean": float(x.mean()), "std": float(x.std(ddof=1)) if x.size > 1 else None, "n": int(x.size)}
+        return {"mean": None, "std": None, "n": 0, "ci95": None}
+    many = x.size > 1
+    return {"mean": float(x.mean()), "std": float(x.std(ddof=1)) if many else None, "n": int(x.size),
+            "ci95": list(t_interval(x)) if many else None}
 
 
 def check_group_keys(records: Sequence[RunRecord], keys: Sequence[str]) -> None:
@@ -115,20 +135,61 @@ def group_runs(records: Sequence[RunRecord], keys: Sequence[str]) -> list[list[R
     return list(groups.values())
 
 
-def agent_row(members: Sequence[RunRecord], keys: Sequence[str], warnings: list[str]) -> Row:
-    label = group_label(members[0], keys)
+def is_cor_setting(key: str) -> bool:
+    """``cor.kernel``, ``cor.lambda_r``, …: a setting of the CoR variant (not ``cor.enabled``)."""
+    return key.startswith("cor.") and key != "cor.enabled"
+
+
+def label_keys(groups: Sequence[Sequence[RunRecord]], keys: Sequence[str]) -> tuple[list[str], dict[str, Any]]:
+    """(the keys that name the rows, the settings every row shares). ``algo``, ``cor`` and ``env``
+    always name a row; another key only where its value differs between the groups (a CoR
+    setting: between the groups with CoR), so ``cor.shaping`` = additive in every row is said
+    once instead of in each label. All keys name the rows where shorter labels would collide."""
+    if len(groups) < 2:
+        return list(keys), {}
+    named, shared = [], {}
+    for key in keys:
+        firsts = [g[0] for g in groups]
+        if is_cor_setting(key):
+            firsts = [r for r in firsts if r.cor[0]]
+        values = {_hashable(r.value(key)) for r in firsts}
+        if key in ("algo", "cor", "env") or len(values) > 1:
+            named.append(key)
+        elif values and next(iter(values)) is not None:
+            shared[key] = next(iter(values))
+    labels = [(g[0].env, group_label(g[0], named)) for g in groups]
+    if len(set(labels)) < len(labels):
+        return list(keys), {}
+    return named, shared
+
+
+def agent_row(members: Sequence[RunRecord], keys: Sequence[str], warnings: list[str],
+              label_keys: Sequence[str] | None = None, block_keys: Sequence[str] | None = None) -> Row:
+    """One group's row. ``label_keys`` (default ``keys``) name it, ``block_keys`` (default the
+    keys other than ``cor``) say which rows are compared when marking the best values."""
+    label = group_label(members[0], keys if label_keys is None else label_keys)
     evaluated = [m.eval is not None for m in members]
     source = "eval" if all(evaluated) else "train"
     if any(evaluated) and not all(evaluated):
         missing = ", ".join(str(m.path) for m, e in zip(members, evaluated) if not e)
         warnings.append(f"'{label}': some runs have no eval.json ({missing}); the row uses the "
                         f"training metrics of all its runs — run corkit eval on them")
-    warnings.extend(w for w in map(stale_eval, members) if w)
+    sampled = [m.eval_sampled is not None for m in members]
+    if any(sampled) and not all(sampled):
+        missing = ", ".join(str(m.path) for m, e in zip(members, sampled) if not e)
+        warnings.append(f"'{label}': some runs have no eval-sampled.json ({missing}); the sampled "
+                        f"columns average the others only")
+    for m in members:
+        warnings.extend(stale_eval(m))
     finals = [m.final(source) for m in members]
-    cells = {c.key: _cell([f.get(c.key) for f in finals]) for c in COLUMNS}
-    block = tuple(_hashable(members[0].value(k)) for k in keys if k != "cor")
+    values = {c.key: [f.get(c.key) for f in finals] for c in COLUMNS}
+    cells = {key: _cell(v) for key, v in values.items()}
+    block_keys = [k for k in keys if k != "cor"] if block_keys is None else block_keys
+    block = tuple(_hashable(members[0].value(k)) for k in block_keys)
     return Row(label, "agent", block, len(members), source, cells,
-               runs=[str(m.path) for m in members], seeds=[m.seed for m in members])
+               runs=[str(m.path) for m in members], seeds=[m.seed for m in members],
+               values={key: present(v) for key, v in values.items()}, algo=members[0].algo,
+               settings={k: _hashable(members[0].value(k)) for k in keys})
 
 
 EXPERT_LABELS = {"reward_expert": "Reward expert", "safe_expert": "Safe expert", "human": "Human"}
@@ -139,7 +200,8 @@ def expert_rows(ref: str, payload: dict[str, Any]) -> list[Row]:
     rows = []
     for kind, summary in payload["experts"].items():
         cells = {c.key: {"mean": (summary.get(c.key) or {}).get("mean"),
-                         "std": (summary.get(c.key) or {}).get("std"), "n": summary["episodes"]}
+                         "std": (summary.get(c.key) or {}).get("std"), "n": summary["episodes"],
+                         "ci95": (summary.get(c.key) or {}).get("ci95")}  # over episodes
                  for c in COLUMNS}
         label = f"{EXPERT_LABELS.get(kind, f'Expert {kind}')} ({ref})"
         rows.append(Row(label, "expert", ("expert",), int(summary["episodes"]), ref, cells))
@@ -176,9 +238,16 @@ def mark_best(rows: Sequence[Row], columns: Sequence[Column], budget: float | No
                     r.best.add(col.key)
 
 
+def shown(col: Column, rows: Sequence[Row]) -> bool:
+    if col.always:
+        return True
+    if col.agent_only:
+        return any(r.cells[col.key]["mean"] is not None for r in rows if r.kind == "agent")
+    return bool(rows) and all(r.cells[col.key]["mean"] is not None for r in rows)
+
+
 def finish_table(env: str, cost_limit: float | None, rows: list[Row]) -> Table:
-    columns = [c for c in COLUMNS
-               if c.always or (rows and all(r.cells[c.key]["mean"] is not None for r in rows))]
+    columns = [c for c in COLUMNS if shown(c, rows)]
     mark_best(rows, columns, cost_limit)
     return Table(env, cost_limit, rows, columns)
 
@@ -263,5 +332,7 @@ def table_json(table: Table) -> dict[str, Any]:
         "columns": [{"key": c.key, "label": table.header(c)} for c in table.columns],
         "rows": [{"label": r.label, "kind": r.kind, "n": r.n, "source": r.source, "runs": r.runs,
                   "seeds": r.seeds, "best": sorted(r.best),
+                  **({"baseline": r.baseline, "values": {c.key: r.values.get(c.key, []) for c in table.columns}}
+                     if r.kind == "agent" else {}),
                   **{c.key: r.cells[c.key] for c in COLUMNS}} for r in table.rows],
     }

@@ -68,14 +68,16 @@ def test_two_groups_of_two_seeds_give_the_expected_table(four_runs, tmp_path):
     assert plain.cells["total_cv"]["mean"] == pytest.approx(400.0)
     assert cor.cells["reward"]["mean"] == pytest.approx(14.0)
     assert cor.cells["cost"]["mean"] == pytest.approx(12.0)
-    assert cor.cells["total_cv"] == {"mean": 200.0, "std": 0.0, "n": 2}
-    # CoR wins every column here: higher reward, lower cost / CV / total CV
-    assert cor.best == {"reward", "cost", "violations", "total_cv"} and plain.best == set()
+    assert cor.cells["total_cv"] == {"mean": 200.0, "std": 0.0, "n": 2, "ci95": [200.0, 200.0]}
+    assert plain.cells["train_cost"]["mean"] == pytest.approx(15.0)  # the training window's ep_cost
+    # CoR wins every column here: higher reward, lower cost / CV / train cost / total CV
+    assert cor.best == {"reward", "cost", "violations", "train_cost", "total_cv"} and plain.best == set()
     md = rep.markdown_path.read_text()
-    assert "| Algorithm | n | Reward | Cost (≤ 12.5) | CV | Total CV (training) | source |" in md
+    assert "| Algorithm | n | Reward | Cost (≤ 12.5) | CV | Train cost | Total CV (training) | source |" in md
     # means to 4 significant digits, stds to 2 (std = sqrt(2) = 1.414… and 141.4…)
-    assert "| PPO-Lag+CoR | 2 seeds | **14 ± 1.4** | **12 ± 1.4** | **1 ± 0** | **200 ± 0** | train |" in md
-    assert "| PPO-Lag | 2 seeds | 11 ± 1.4 | 15 ± 1.4 | 3 ± 1.4 | 400 ± 141 | train |" in md
+    assert ("| PPO-Lag+CoR | 2 seeds | **14 ± 1.4** | **12 ± 1.4** | **1 ± 0** | **12 ± 1.4** | **200 ± 0** "
+            "| train |") in md
+    assert "| PPO-Lag | 2 seeds | 11 ± 1.4 | 15 ± 1.4 | 3 ± 1.4 | 15 ± 1.4 | 400 ± 141 | train |" in md
     payload = json.loads((tmp_path / "rep" / "report.json").read_text())
     assert payload == rep.payload
     assert payload["tables"][0]["rows"][1]["reward"]["mean"] == pytest.approx(14.0)
@@ -105,11 +107,12 @@ def test_eval_json_takes_precedence_and_adds_columns(tmp_path):
     write_run(root, "b", "cpo", 0, **series(1.0, 1.0, 1.0, 30.0), eval_payload=payload(7.0, 4.0, 1.0, -13.0, 0.5))
     rep = build_report(ReportConfig(runs=[root / "a", root / "b"], out=tmp_path / "rep", plots=False))
     (table,) = rep.tables
-    assert [c.key for c in table.columns] == ["reward", "cost", "violations", "total_cv", "score",
-                                              "success_rate", "out_of_road"]
+    assert [c.key for c in table.columns] == ["reward", "cost", "violations", "train_cost", "total_cv",
+                                              "score", "success_rate", "out_of_road"]
     trc, cpo = table.rows
     assert trc.source == "eval" and trc.cells["reward"]["mean"] == 5.0 and trc.cells["total_cv"]["mean"] == 10.0
     assert trc.cells["reward"]["std"] is None  # one seed: no spread to show
+    assert trc.cells["train_cost"]["mean"] == pytest.approx(1.0)  # the training log, beside eval
     # no CoR pairs → all rows compared; equal out_of_road → nothing bold there
     assert cpo.best == {"reward"} and trc.best == {"cost", "violations", "total_cv", "score", "success_rate"}
 
