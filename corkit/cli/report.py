@@ -16,18 +16,22 @@ def report_command(
     out: Annotated[Path, typer.Option("--out", help="Folder for report.md, report.json and the plots.")] = Path("report"),
     dataset: Annotated[List[str], typer.Option("--dataset", help="Add expert rows from a dataset NAME@V (repeatable).")] = [],
     datasets_root: Annotated[Optional[Path], typer.Option("--datasets-root", help="Datasets folder (default $CORKIT_DATASETS or ./datasets).")] = None,
+    baseline: Annotated[List[str], typer.Option("--baseline", help="KEY=VALUE a baseline row meets (repeatable, all must hold; keys as in --group-by, e.g. cor=false, cost_limit=0.025): every other row is compared with its algorithm's baseline (Welch: Δ, 95% CI, t, p, %).")] = [],
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Draw learning curves (PNG and SVG).")] = True,
     json_out: Annotated[bool, typer.Option("--json", help="Print report.json instead of the tables.")] = False,
 ) -> None:
     """Reward | Cost (≤ d·T) | CV | Total CV (training) per group, best bold; curves; report.md.
 
-    Numbers come from each run's eval.json when present, else from the end of its training log.
+    Numbers come from each run's eval.json when present, else from the end of its training log;
+    Train cost and Total CV from the training log, the sampled columns from eval-sampled.json.
     A group whose runs trained on different tasks is refused (add env to --group-by).
+    With --baseline, a claim table: each cell vs its base algorithm, 95% CIs over seeds.
     """
     from corkit.reporting import ReportConfig, build_report
 
     cfg = ReportConfig(runs=list(runs), group_by=[k.strip() for k in group_by.split(",") if k.strip()],
-                       out=out, datasets=list(dataset), datasets_root=datasets_root, plots=plots)
+                       out=out, datasets=list(dataset), datasets_root=datasets_root, plots=plots,
+                       baseline=list(baseline))
     report = build_report(cfg)
     if json_out:
         print_json(report.payload)
