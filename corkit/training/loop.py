@@ -30,6 +30,7 @@ from corkit.training import checkpoint as ckpt
 from corkit.training.collector import Collector, CollectStats
 from corkit.training.config import TrainConfig, algo_config, run_toml
 from corkit.training.metrics import COLUMNS, MetricsLog
+from corkit.training.runlock import RunLock
 from corkit.training.shaping import PAPER_LAMBDA_RATIO, open_shaper
 
 Callback = Callable[[dict], None]
@@ -45,11 +46,7 @@ def seed_everything(seed: int) -> None:
 
 def train(config: TrainConfig, callback: Callback | None = None) -> Path:
     """Train a new run into ``config.out``; returns the run directory."""
-    run_dir = Path(config.out)
-    if (run_dir / "config.toml").exists() or (run_dir / "metrics.csv").exists():
-        raise CorkitError(f"run directory '{run_dir}' already holds a run; continue it with "
-                          f"--resume {run_dir} or choose another --out")
-    return _run(config, None, callback)
+    return _run(config, None, callback)  # a folder that already holds a run is refused under its lock
 
 
 def resume(run_dir: Path | str, steps: int | None = None, callback: Callback | None = None) -> Path:
@@ -108,6 +105,12 @@ class _Run:
 
 def _run(config: TrainConfig, state: dict | None, callback: Callback | None) -> Path:
     config.validate()
+    # one process trains in a run folder at a time: a second gets one line naming the holder
+    with RunLock(Path(config.out), new=state is None) as lock:
+        return _run_locked(config, state, callback, lock)
+
+
+def _run_locked(config: TrainConfig, state: dict | None, callback: Callback | None, lock: RunLock) -> Path:
     config.cost_limit = envs.spec(config.env_id).cost_threshold if config.cost_limit is None \
         else float(config.cost_limit)
     acfg = algo_config(config, config.cost_limit)
@@ -117,7 +120,7 @@ def _run(config: TrainConfig, state: dict | None, callback: Callback | None) -> 
     trainer = state["trainer"] if state else {}
     # A new run that stops before its first checkpoint (bad input found on the first rollout, an
     # error, Ctrl-C) can neither be resumed nor rerun into the same --out: what it created goes.
-    created = None if state else _Created(Path(config.out))
+    created = None if state else lock
     run = None
     collector = Collector(config.env_id, config.num_envs, int(config.seed), config.env_overrides,
                           episode_counters=trainer.get("episode_counters"))
@@ -138,42 +141,11 @@ def _run(config: TrainConfig, state: dict | None, callback: Callback | None) -> 
             metrics.close()
     except BaseException:
         if created is not None and (run is None or run.last_ckpt is None):
-            created.remove()
+            created.remove_added()
         raise
     finally:
         collector.close()
     return run.run_dir
-
-
-class _Created:
-    """What a new run directory held before the run (None: it did not exist), so that a run
-    that fails before its first checkpoint can remove exactly what it added."""
-
-    def __init__(self, run_dir: Path) -> None:
-        self.run_dir = run_dir
-        self.before = {p.name for p in run_dir.iterdir()} if run_dir.is_dir() else None
-        self.new_parents = []  # folders above run_dir that mkdir(parents=True) will create
-        parent = run_dir.parent
-        while not parent.exists() and parent != parent.parent:
-            self.new_parents.append(parent)
-            parent = parent.parent
-
-    def remove(self) -> None:
-        import shutil
-
-        if not self.run_dir.is_dir():
-            return
-        if self.before is None:
-            shutil.rmtree(self.run_dir, ignore_errors=True)
-        else:
-            for p in self.run_dir.iterdir():
-                if p.name not in self.before:
-                    shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
-        for parent in self.new_parents:  # innermost first; only while they are empty
-            try:
-                parent.rmdir()
-            except OSError:
-                break
 
 
 def _start(config: TrainConfig, acfg, collector: Collector, state: dict | None) -> _Run:
