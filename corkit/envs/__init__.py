@@ -14,7 +14,11 @@ vectors and whose ``step`` returns the standard 5-tuple with ``info`` always hol
 plus task counters where they apply (``goal_met`` and ``goals``, ``crash``, ``out_of_road``). ``reset``
 returns ``info`` with the same keys (cost 0). Seeding is deterministic.
 
-Use :func:`make` (``corkit.envs.make("point-goal1", seed=0)``) and :func:`ids`.
+Use :func:`make` (``corkit.envs.make("point-goal1", seed=0)``) and :func:`ids`. Importing
+this package also registers every task with Gymnasium (``gymnasium.make("corkit/PointGoal1-v0")``,
+:mod:`corkit.envs.gym_ids`); :mod:`corkit.envs.safety_gymnasium` gives them the six-value
+Safety-Gymnasium step API; and ``make`` / ``spec`` accept ``module:factory`` for a user's own
+Gymnasium env whose info carries ``cost`` (:mod:`corkit.envs.external`).
 """
 
 from corkit.envs.registry import EnvSpec, ids, make, register, spec, specs

@@ -87,7 +87,7 @@ for _task, _source in (("highway", "highway-env 1.12 highway-fast (continuous, c
                        ("merge", "highway-env 1.12 merge (continuous, chained segments)")):
     register(EnvSpec(id=f"{_task}-safe", entry_point=make_highway_task, obs_dim=38, act_dim=2,
                      cost_threshold=0.02, max_episode_steps=1000, source=_source, family="driving",
-                     kwargs={"task": _task}))
+                     kwargs={"task": _task}, requires=("highway_env",)))
 
 
 def make_metadrive_task(**kwargs):
@@ -101,4 +101,5 @@ def make_metadrive_task(**kwargs):
 
 register(EnvSpec(id="metadrive-safe", entry_point=make_metadrive_task, obs_dim=259, act_dim=2,
                  cost_threshold=0.02, max_episode_steps=1000, family="metadrive", max_envs=1,
+                 requires=("metadrive",),
                  source="MetaDrive 0.4 SafeMetaDriveEnv (optional extra 'metadrive'; paper §V-C)"))

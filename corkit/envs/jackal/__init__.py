@@ -86,5 +86,6 @@ register(
         max_episode_steps=1000,
         source="pybullet Jackal (Off-Policy-TRC Jackal-v2 settings)",
         family="jackal",
+        requires=("pybullet",),
     )
 )

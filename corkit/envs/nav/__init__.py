@@ -89,5 +89,6 @@ for (_task, _level), _source in _SOURCES.items():
                 source=_source,
                 family=_task,
                 kwargs={"robot": _robot, "task": _task, "level": _level},
+                requires=("mujoco",),
             )
         )
