@@ -16,7 +16,7 @@ from corkit.training import load_policy
 
 def collect_command(
     expert: Annotated[str, typer.Option("--expert", help="reward | safe | human (keyboard teleoperation).")],
-    env: Annotated[str, typer.Option("--env", help="Task id (see `corkit envs list`).")],
+    env: Annotated[str, typer.Option("--env", help="Task id (see `corkit envs list`) or MODULE:FACTORY, your own Gymnasium env with info['cost'] (see corkit.envs.external).")],
     episodes: Annotated[int, typer.Option("--episodes", "-n", min=1, help="Episodes to record (kept ones, for human).")],
     dataset: Annotated[str, typer.Option("--dataset", help="Dataset name; an existing name gets its next version.")],
     controller: Annotated[Optional[str], typer.Option("--controller", help="Scripted controller, e.g. greedy / cautious.")] = None,

@@ -29,7 +29,7 @@ def list_envs(json_out: Annotated[bool, typer.Option("--json", help="Print JSON 
 
 @app.command("check")
 def check(
-    env_id: Annotated[str, typer.Argument(help="Task id (see `corkit envs list`).")],
+    env_id: Annotated[str, typer.Argument(help="Task id (see `corkit envs list`) or MODULE:FACTORY, your own Gymnasium env with info['cost'] (see corkit.envs.external).")],
     episodes: Annotated[int, typer.Option("--episodes", "-n", min=1, help="Random-action episodes to run.")] = 3,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the env and of the random actions.")] = 0,
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,

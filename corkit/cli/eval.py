@@ -31,7 +31,7 @@ def eval_command(
     checkpoint: Annotated[Optional[Path], typer.Option("--checkpoint", help="A checkpoint file instead of a run.")] = None,
     dataset: Annotated[Optional[str], typer.Option("--dataset", help="Evaluate recorded episodes of NAME@V per expert kind.")] = None,
     datasets_root: Annotated[Optional[Path], typer.Option("--datasets-root", help="Datasets folder (default $CORKIT_DATASETS or ./datasets).")] = None,
-    env: Annotated[Optional[str], typer.Option("--env", help="Task to evaluate on (default: the policy's own).")] = None,
+    env: Annotated[Optional[str], typer.Option("--env", help="Task to evaluate on (default: the policy's own): a task id or MODULE:FACTORY.")] = None,
     episodes: Annotated[int, typer.Option("--episodes", "-n", help="Episodes to run (each of the task's length).")] = 100,
     deterministic: Annotated[bool, typer.Option("--deterministic/--stochastic", help="Mean action or sampled actions.")] = True,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the evaluation episodes.")] = 0,

@@ -23,7 +23,7 @@ def _status(row: dict) -> str:
 
 def train_command(
     algo: Annotated[Optional[str], typer.Option("--algo", help=f"One of: {', '.join(algos.names())}.")] = None,
-    env: Annotated[Optional[str], typer.Option("--env", help="Task id (see `corkit envs list`).")] = None,
+    env: Annotated[Optional[str], typer.Option("--env", help="Task id (see `corkit envs list`) or MODULE:FACTORY, your own Gymnasium env with info['cost'] (see corkit.envs.external).")] = None,
     steps: Annotated[Optional[int], typer.Option("--steps", help="Env steps to train for (with --resume: a new total).")] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of networks, action noise and episodes.")] = 0,
     out: Annotated[Optional[str], typer.Option("--out", help="Run directory (default runs/ALGO-ENV-sSEED).")] = None,
