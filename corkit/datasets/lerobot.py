@@ -9,7 +9,7 @@ them; lerobot itself is not a dependency)::
     meta/episodes/chunk-000/file-000.parquet  one row per episode (lerobot's columns + corkit's)
     meta/corkit.json                        corkit's manifest: sha256 of every file, content hash
     data/chunk-000/file-NNN.parquet         the frames; one or more files
-    README.md                               dataset card whose YAML points HF ``datasets`` at data/
+    README.md                               dataset card (Hub YAML; HF ``datasets`` pointed at data/): card.py
 
 Frame columns: ``observation.state`` and ``action`` (fixed_size_list<float32> — or a plain
 float32 column when the dimension is 1, because lerobot maps shape ``(1,)`` to a scalar
@@ -73,20 +73,6 @@ def expert_sort_key(kind: Any) -> tuple[int, str]:
 
 INDEX_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 STAT_NAMES = ("min", "max", "mean", "std", "count")
-
-# Hugging Face `datasets` reads a local folder's README YAML: point it at the frames only, so
-# that `load_dataset(path)` does not try to merge the meta/ parquet files into the frames.
-README = """---
-configs:
-- config_name: default
-  data_files: data/*/*.parquet
-tags:
-- LeRobot
-- corkit
----
-Demonstrations recorded by corkit (LeRobot dataset format v3.0, state-only).
-See meta/info.json for the features and meta/episodes/ for per-episode provenance.
-"""
 
 
 def expert_task(kind: str) -> str:

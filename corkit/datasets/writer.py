@@ -26,6 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from corkit import __version__, fsio
+from corkit.datasets import card
 from corkit.datasets import lerobot as fmt
 from corkit.datasets.manifest import content_hash, read_manifest
 from corkit.datasets.refs import (JOURNAL_PREFIX, LOCK_FILE, TMP_PREFIX, NameLock, committed_versions,
@@ -287,6 +288,9 @@ def commit_journal(directory: Path, journal: Path) -> int | None:
     rows, new_stats = _write_episodes(tmp, entries, base, feats)
     n_episodes, n_frames = base.episodes + len(entries), base.frames + sum(t.num_rows for t, _ in entries)
     _write_meta(tmp, spec, feats, base, rows, new_stats, n_episodes, n_frames)
+    # the dataset card is written from the finished metadata and hashed like every other file
+    fmt.write_bytes(tmp / fmt.README_PATH, card.render(tmp, name=directory.name, version=version,
+                    parent=base.version, corkit_version=__version__, source=spec.get("source", "")).encode())
     files = _hash_files(tmp, base.files)
     manifest = {
         "format": "corkit-dataset/1",
@@ -384,7 +388,6 @@ def _write_meta(tmp: Path, spec, feats, base: _Base, rows, new_stats, n_episodes
     fmt.write_json(tmp / fmt.INFO_PATH, fmt.info_dict(
         fps=spec["fps"], feats=feats, total_episodes=n_episodes, total_frames=n_frames,
         total_tasks=len(base.tasks), robot_type=spec["env_id"]))
-    fmt.write_bytes(tmp / fmt.README_PATH, fmt.README.encode())
 
 
 def _hash_files(tmp: Path, shared: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:

@@ -49,3 +49,14 @@ def test_hf_datasets_loads_the_folder(tmp_path):
     assert loaded.num_rows == 60
     np.testing.assert_array_equal(np.asarray(loaded.with_format("numpy")["observation.state"]),
                                   ds.states())
+
+
+def test_the_version_card_reads_as_a_hub_dataset_card(tmp_path):
+    hub = pytest.importorskip("huggingface_hub")
+    ds = two_versions(tmp_path, 3, 2)
+    card = hub.DatasetCard.load(ds.path / "README.md")  # a local file: no network
+    assert card.data.license == "mit" and card.data.pretty_name == "d@v2"
+    assert card.data.tags == ["LeRobot", "safe-rl", "corkit"]  # 'bench' is no registered task
+    assert card.data.task_categories == ["robotics", "reinforcement-learning"]
+    assert card.data.configs == [{"config_name": "default", "data_files": "data/*/*.parquet"}]
+    assert "| episodes / frames | 5 / 60 at 50 fps |" in card.text
