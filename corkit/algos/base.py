@@ -19,6 +19,7 @@ import torch
 
 from corkit.algos import critics, trust_region as tr
 from corkit.algos.buffers import Rollout, gae
+from corkit.algos.contract import policy_phases
 from corkit.algos.nets import (GaussianPolicy, ObsNormalizer, PolicyChange, RolloutActor, ValueNet,
                               load_modules_state, modules_state)
 
@@ -65,7 +66,10 @@ class TrustRegionConfig(OnPolicyConfig):
 
 
 class OnPolicyAlgorithm:
+    """The on-policy family's side of :class:`corkit.algos.contract.Algorithm`."""
+
     name = "base"
+    accepts_demonstrations = False
 
     def __init__(self, obs_dim: int, act_dim: int, config: OnPolicyConfig):
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), config
@@ -91,6 +95,11 @@ class OnPolicyAlgorithm:
         a = mean if deterministic else mean + std * torch.randn_like(mean)
         a = a.numpy()
         return a[0] if single else a
+
+    def rollout_policy(self) -> Callable[[np.ndarray], tuple[np.ndarray, None]]:
+        """The contract's collection policy: sampled actions of :meth:`rollout_actor`, no extras."""
+        actor = self.rollout_actor()
+        return lambda obs: (actor(obs), None)
 
     def rollout_actor(self) -> RolloutActor:
         """``act(obs)`` (sampled) for one rollout, without its per-call overhead and with the
@@ -152,7 +161,7 @@ class OnPolicyAlgorithm:
         """The last update's seconds in targets (values + GAE), critic fits and the rest (the
         policy step); the counters start again at zero."""
         phases, self._phase_s = self._phase_s, {"targets_s": 0.0, "critics_s": 0.0}
-        return {**phases, "policy_s": max(update_s - phases["targets_s"] - phases["critics_s"], 0.0)}
+        return policy_phases(update_s, phases["targets_s"], phases["critics_s"])
 
     def finish_update(self, batch: Rollout) -> None:
         """Fold this iteration's raw observations into the normaliser (used from the next one)."""

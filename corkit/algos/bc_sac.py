@@ -27,7 +27,7 @@ import torch
 
 from corkit.algos.buffers import Rollout
 from corkit.algos.imitation import Demonstrations, log_likelihood
-from corkit.algos.sac_common import require
+from corkit.algos.offpolicy import require
 from corkit.algos.sac_lag import SACLag, SACLagConfig
 from corkit.errors import CorkitError
 
@@ -42,6 +42,7 @@ class BCSACConfig(SACLagConfig):
 
 
 class BCSAC(SACLag):
+    accepts_demonstrations = True
     name = "bc-sac"
     Config = BCSACConfig
 

@@ -64,6 +64,30 @@ def variance_gae(costs: np.ndarray, cost_values: np.ndarray, next_cost_values: n
     return adv, np.clip(var + adv, 0.0, None)
 
 
+def episode_sums(values: np.ndarray, dones: np.ndarray, carried: np.ndarray) -> np.ndarray:
+    """Σ ``values`` (T, N) over each episode that ends in this rollout (``dones`` (T, N)), in
+    (t, env) order — the order the steps were collected in.
+
+    An episode that began in an earlier rollout adds ``carried[env]``, what it summed there;
+    ``carried`` (N,) is updated in place to the sums of the episodes still running."""
+    values = np.asarray(values, np.float64)
+    totals = np.cumsum(values, axis=0)
+    last_end: dict[int, int] = {}  # env → the row its previous episode in this rollout ended at
+
+    def since_last_end(t: int, env: int) -> float:
+        prev = last_end.get(env)
+        return float(totals[t, env] - totals[prev, env]) if prev is not None \
+            else float(totals[t, env] + carried[env])
+
+    sums = []
+    for t, env in zip(*np.nonzero(np.asarray(dones, bool))):
+        sums.append(since_last_end(int(t), int(env)))
+        last_end[int(env)] = int(t)
+    for env in range(values.shape[1]):
+        carried[env] = since_last_end(values.shape[0] - 1, env)
+    return np.asarray(sums, np.float64)
+
+
 @dataclass
 class Rollout:
     """One iteration's data, arrays shaped (T, N, …) in collection order (raw observations)."""

@@ -37,13 +37,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
 from corkit.algos.distributional import retrace_targets, retrace_variance_targets, truncated_ratios
 from corkit.algos.nets import ValueNet, gaussian_kl
-from corkit.algos.squashed import (SquashedTrustRegion, SquashedTrustRegionConfig, gaussian_log_prob, require,
-                                   tanh_log_prob)
+from corkit.algos.buffers import Rollout
+from corkit.algos.offpolicy import require
+from corkit.algos.squashed import SquashedCore, SquashedTrustRegionConfig, gaussian_log_prob, tanh_log_prob
 from corkit.algos.trc import sigma_unit
 
 _EPS = 1e-8
@@ -71,23 +73,53 @@ class OffTRCConfig(SquashedTrustRegionConfig):
                 f"trace_clip must be a finite number > 0 (got {self.trace_clip})")
 
 
-class OffTRC(SquashedTrustRegion):
+class OffTRC:
     name = "offtrc"
     Config = OffTRCConfig
     EXTRAS = {"u": (-1,), "logp": (), "mean": (-1,), "log_std": (-1,)}
     STATS = ("kl", "entropy", "multiplier", "value_loss", "cost_value_loss", "cost_std_loss", "cost_estimate",
              "case", "line_search_beta", "cost_surrogate", "cost_std_estimate", "objective", "step_accepted",
-             "kl_behaviour", "max_kl_effective", "bc_log_likelihood", "targets_s", "critics_s", "policy_s")
+             "kl_behaviour", "max_kl_effective", "bc_log_likelihood")
+
+    accepts_demonstrations = True   # + w·E_D[log π(a|s)]
 
     def __init__(self, obs_dim: int, act_dim: int, config: OffTRCConfig):
-        super().__init__(obs_dim, act_dim, config)
+        self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), config
         c = config
+        self.core = SquashedCore(self.name, obs_dim, act_dim, c, self.EXTRAS)
+        self.policy, self.normalizer = self.core.policy, self.core.normalizer
+        self.nets = self.core.nets  # policy, normalizer and the critics registered below
         self.sigma_unit = sigma_unit(c.risk)
         for name in ("value", "cost_value", "cost_std"):
             net = ValueNet(obs_dim, c.hidden_sizes, c.activation, positive=name == "cost_std")
             for p in net.parameters():
                 nn.init.normal_(p, 0.0, c.init_std)
-            setattr(self, name, self.add_net(name, net, c.critic_lr))
+            setattr(self, name, self.core.add_net(name, net, c.critic_lr))
+
+    # ----------------------------------------------------------------- the contract (corkit.algos.contract)
+    def rollout_policy(self):
+        return self.core.explore
+
+    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        return self.core.explore(obs)
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        return self.core.act(obs, deterministic)
+
+    def set_demonstrations(self, states: np.ndarray, actions: np.ndarray, weight: float) -> None:
+        self.core.set_demonstrations(states, actions, weight)
+
+    def update(self, rollout: Rollout) -> dict[str, float]:
+        return self.core.update(rollout, self.learn, self.STATS)
+
+    def take_phase_seconds(self, update_s: float) -> dict[str, float]:
+        return self.core.take_phase_seconds()
+
+    def state_dict(self) -> dict:
+        return self.core.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        self.core.load_state_dict(state)
 
     # ----------------------------------------------------------------- targets
     @torch.no_grad()
@@ -96,7 +128,7 @@ class OffTRC(SquashedTrustRegion):
         c = self.config
         out: dict[str, list[torch.Tensor]] = {}
         latest: dict[str, torch.Tensor] = {}
-        for i, seg in enumerate(self.draw_segments()):
+        for i, seg in enumerate(self.core.draw_segments()):
             n, length = seg["rewards"].shape
             flat = lambda x: x.reshape(n * length, *x.shape[2:])  # noqa: E731
             obs, next_obs = flat(seg["obs"]), flat(seg["next_obs"])
@@ -125,18 +157,18 @@ class OffTRC(SquashedTrustRegion):
 
     # ----------------------------------------------------------------- update
     def learn(self) -> dict[str, float]:
-        t0 = self.clock()
+        t0 = self.core.clock()
         batch = self.estimates()
-        t1 = self.clock()
+        t1 = self.core.clock()
         stats = self.improve_policy(batch)
-        t2 = self.clock()
+        t2 = self.core.clock()
         obs = batch["obs"]
-        stats["value_loss"] = self.fit("value", lambda: 0.5 * ((self.value(obs) - batch["targets"]) ** 2).mean())
-        stats["cost_value_loss"] = self.fit(
+        stats["value_loss"] = self.core.fit("value", lambda: 0.5 * ((self.value(obs) - batch["targets"]) ** 2).mean())
+        stats["cost_value_loss"] = self.core.fit(
             "cost_value", lambda: 0.5 * ((self.cost_value(obs) - batch["cost_targets"]) ** 2).mean())
         std_targets = batch["var_targets"].sqrt()
-        stats["cost_std_loss"] = self.fit("cost_std", lambda: 0.5 * ((self.cost_std(obs) - std_targets) ** 2).mean())
-        stats.update(targets_s=t1 - t0, policy_s=t2 - t1, critics_s=self.clock() - t2)
+        stats["cost_std_loss"] = self.core.fit("cost_std", lambda: 0.5 * ((self.cost_std(obs) - std_targets) ** 2).mean())
+        self.core.phase_s.update(targets_s=t1 - t0, policy_s=t2 - t1, critics_s=self.core.clock() - t2)
         return stats
 
     def improve_policy(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
@@ -152,7 +184,7 @@ class OffTRC(SquashedTrustRegion):
         adv = centred(adv) / (adv.std(unbiased=False) + _EPS)
         cost_adv, var_adv = centred(batch["cost_adv"] * rho), centred(batch["var_adv"] * rho)
         cost_mean, var_mean = float(batch["cost_mean"]), float(batch["var_mean"])
-        imitation = self.imitation_term()
+        imitation = self.core.imitation_term()
 
         def surrogates():
             mean, log_std = self.policy(obs)
@@ -165,12 +197,12 @@ class OffTRC(SquashedTrustRegion):
             cost = mean_c + self.sigma_unit * torch.sqrt(torch.clamp(var_c, min=_EPS))
             return objective, cost, gaussian_kl(old_mean, old_std, mean, log_std.exp())
 
-        stats = self.policy_step(surrogates, max_kl, max_kl, obs, old_mean, old_std)
+        stats = self.core.policy_step(surrogates, max_kl, max_kl, obs, old_mean, old_std)
         with torch.no_grad():
             mean, log_std = self.policy(obs)
-            sample = mean + log_std.exp() * torch.randn(mean.shape, generator=self.generator)
+            sample = mean + log_std.exp() * torch.randn(mean.shape, generator=self.core.generator)
             entropy = float(-tanh_log_prob(mean, log_std, sample).mean())
-            bc = float(imitation()) / self.demos.weight if imitation is not None else math.nan
+            bc = float(imitation()) / self.core.demos.weight if imitation is not None else math.nan
         stats.update(entropy=entropy, cost_estimate=cost_mean, cost_std_estimate=math.sqrt(max(var_mean, 0.0)),
                      kl_behaviour=kl_behaviour, max_kl_effective=max_kl, bc_log_likelihood=bc)
         return stats

@@ -22,17 +22,16 @@ entropy −E[log π] has fallen below H̄ and down when it is above (gradient �
 
 **Episode costs.** The Lagrangian multipliers of SAC-Lag and BC-SAC are driven by measured
 episode cost sums against the budget d·T. A rollout holds pieces of episodes, so
-:func:`finished_episodes` carries each env's running sum and length across rollouts and
-returns the sums of the episodes that ended inside this one; :class:`EpisodeCosts` keeps that
-carry (and what finished since the multiplier last looked) in the algorithm's state.
+:func:`corkit.algos.buffers.episode_sums` (which the trainer's episode statistics use too)
+carries each env's running sum across rollouts and returns the sums of the episodes that ended
+inside this one; :class:`EpisodeCosts` keeps that carry (and what finished since the
+multiplier last looked) in the algorithm's state.
 
-**Experience.** :class:`Experience` owns the replay (a :class:`~corkit.algos.replay.SegmentReplay`
-read by uniform transitions), the env-step counter, the warm-up and the update budget: every
-collected step earns ``updates_per_step`` gradient steps once the warm-up is over (fractions
-carry over), so ``n_steps`` collected steps between ``update`` calls give
-``updates_per_step · n_steps`` gradient steps, as in SAC's "one update per step" done in
-blocks. The replay is created at the first rollout, when the number of envs is known; it
-holds ``replay_size // num_envs`` transitions per env.
+**Experience.** :class:`~corkit.algos.offpolicy.Experience` owns the replay (read by uniform
+transitions here), the env-step counter, the warm-up and the update budget: every collected
+step earns ``updates_per_step`` gradient steps once the warm-up is over (fractions carry
+over), so ``n_steps`` collected steps between ``update`` calls give ``updates_per_step ·
+n_steps`` gradient steps, as in SAC's "one update per step" done in blocks.
 
 **Policy.** The off-policy family's tanh-Gaussian policy
 (:class:`corkit.algos.squashed.TanhGaussianPolicy`: a = tanh(u), u ~ N(μ(s), σ(s)),
@@ -40,8 +39,9 @@ log π(a|s) = log N(u; μ, σ) − Σ log(1 − tanh²u)); SAC differentiates th
 ã = tanh(μ + σ·ε) (the reparameterisation trick). Its noise comes from the algorithm's own
 ``torch.Generator`` so that a run and a resumed run draw the same samples.
 
-:class:`SACCore` bundles these for one algorithm (a component, not a base class): SAC-Lag and
-WCSAC each hold one and add their own cost critic, multiplier and ``update``.
+:class:`SACCore` bundles these for one algorithm (a component, not a base class, as the
+trust-region family's :class:`~corkit.algos.squashed.SquashedCore`; :mod:`corkit.algos.offpolicy`
+says why): SAC-Lag and WCSAC each hold one and add their own cost critic, multiplier and ``update``.
 """
 
 from __future__ import annotations
@@ -54,35 +54,23 @@ import numpy as np
 import torch
 from torch import nn
 
-from corkit.algos.buffers import Rollout
+from corkit.algos.buffers import Rollout, episode_sums
 from corkit.algos.nets import load_modules_state, mlp
-from corkit.algos.replay import SegmentReplay
-from corkit.algos.squashed import TanhGaussianPolicy, require  # require: a one-line CorkitError unless ok
-
-
-def check_hidden_sizes(hidden: Sequence[int]) -> tuple[int, ...]:
-    sizes = tuple(int(h) for h in hidden)
-    require(len(sizes) >= 1 and all(h >= 1 for h in sizes),
-            f"hidden_sizes must be one or more positive layer widths (got {list(hidden)})")
-    return sizes
+from corkit.algos.offpolicy import Experience, check_common, clipped_step, make_generator, require
+from corkit.algos.squashed import TanhGaussianPolicy
 
 
 def validate_sac_fields(c) -> None:
-    """Range checks of the fields every SAC-family config has."""
-    require(c.n_steps >= 1, f"n_steps must be at least 1 (got {c.n_steps})")
+    """Range checks of the fields every SAC-family config has (beyond the shared ones)."""
+    check_common(c)
     require(c.updates_per_step > 0, f"updates_per_step must be > 0 (got {c.updates_per_step})")
-    require(c.warmup_steps >= 0, f"warmup_steps must be ≥ 0 (got {c.warmup_steps})")
-    require(c.batch_size >= 1, f"batch_size must be at least 1 (got {c.batch_size})")
     require(c.replay_size >= c.n_steps,
             f"replay_size must hold at least one rollout of n_steps={c.n_steps} (got {c.replay_size})")
-    require(c.activation in ("relu", "tanh", "elu"), f"unknown activation '{c.activation}'; known: relu, tanh, elu")
-    require(0.0 <= c.gamma < 1.0, f"gamma must lie in [0, 1) (got {c.gamma})")
     require(0.0 < c.tau <= 1.0, f"tau must lie in (0, 1] (got {c.tau})")
-    for name in ("actor_lr", "critic_lr", "alpha_lr", "alpha_init"):
-        require(getattr(c, name) > 0, f"{name} must be > 0 (got {getattr(c, name)})")
+    for name in ("actor_lr", "alpha_lr", "alpha_init"):
+        require(math.isfinite(getattr(c, name)) and getattr(c, name) > 0,
+                f"{name} must be a finite number > 0 (got {getattr(c, name)})")
     require(c.policy_delay >= 1, f"policy_delay must be at least 1 (got {c.policy_delay})")
-    require(c.max_grad_norm >= 0, f"max_grad_norm must be ≥ 0 (got {c.max_grad_norm})")
-    require(math.isfinite(c.cost_limit) and c.cost_limit >= 0, f"cost_limit must be ≥ 0 (got {c.cost_limit})")
 
 
 # ------------------------------------------------------------------ targets
@@ -154,40 +142,21 @@ class EntropyTemperature:
 
 
 # ------------------------------------------------------------------ episode costs
-def finished_episodes(costs: np.ndarray, dones: np.ndarray, carry_cost: np.ndarray, carry_len: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Cost sums and lengths of the episodes that end in ``costs``/``dones`` (T, N).
-
-    ``carry_cost``/``carry_len`` (N,) are each env's running episode from earlier rollouts.
-    Returns (sums, lengths) of the finished episodes in (t, env) order, and the new carry.
-    """
-    acc, length = np.asarray(carry_cost, np.float64).copy(), np.asarray(carry_len, np.int64).copy()
-    sums, lengths = [], []
-    for t in range(costs.shape[0]):
-        acc += costs[t]
-        length += 1
-        ended = np.flatnonzero(dones[t])
-        sums.extend(acc[ended])
-        lengths.extend(length[ended])
-        acc[ended], length[ended] = 0.0, 0
-    return np.asarray(sums, np.float64), np.asarray(lengths, np.int64), acc, length
-
-
 class EpisodeCosts:
     """Per-env running episode costs, and the episodes finished since the last ``pop``."""
 
     def __init__(self) -> None:
-        self.carry_cost = np.zeros(0)
-        self.carry_len = np.zeros(0, np.int64)
+        self.carry_cost = np.zeros(0)   # each env's running episode: its cost so far
+        self.carry_len = np.zeros(0)    # and its length
         self.pending_cost, self.pending_len, self.pending_count = 0.0, 0, 0
         self.total_len, self.total_count = 0, 0
 
     def add(self, rollout: Rollout) -> None:
         n = rollout.costs.shape[1]
         if self.carry_cost.shape != (n,):
-            self.carry_cost, self.carry_len = np.zeros(n), np.zeros(n, np.int64)
-        sums, lengths, self.carry_cost, self.carry_len = finished_episodes(
-            rollout.costs, rollout.dones, self.carry_cost, self.carry_len)
+            self.carry_cost, self.carry_len = np.zeros(n), np.zeros(n)
+        sums = episode_sums(rollout.costs, rollout.dones, self.carry_cost)
+        lengths = episode_sums(np.ones(rollout.costs.shape), rollout.dones, self.carry_len).astype(np.int64)
         self.pending_cost += float(sums.sum())
         self.pending_len += int(lengths.sum())
         self.pending_count += len(sums)
@@ -209,73 +178,16 @@ class EpisodeCosts:
 
     def state_dict(self) -> dict:
         return {"carry_cost": torch.from_numpy(self.carry_cost.copy()),
-                "carry_len": torch.from_numpy(self.carry_len.copy()),
+                "carry_len": torch.from_numpy(self.carry_len.astype(np.int64)),
                 "pending_cost": self.pending_cost, "pending_len": self.pending_len,
                 "pending_count": self.pending_count, "total_len": self.total_len, "total_count": self.total_count}
 
     def load_state_dict(self, state: dict) -> None:
         self.carry_cost = state["carry_cost"].numpy().astype(np.float64)
-        self.carry_len = state["carry_len"].numpy().astype(np.int64)
+        self.carry_len = state["carry_len"].numpy().astype(np.float64)
         self.pending_cost, self.pending_len = float(state["pending_cost"]), int(state["pending_len"])
         self.pending_count = int(state["pending_count"])
         self.total_len, self.total_count = int(state["total_len"]), int(state["total_count"])
-
-
-# ------------------------------------------------------------------ experience
-class Experience:
-    """Replay + env-step counter + warm-up + update budget of an off-policy learner."""
-
-    def __init__(self, obs_dim: int, act_dim: int, capacity: int, warmup_steps: int, updates_per_step: float):
-        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
-        self.capacity, self.warmup_steps = int(capacity), int(warmup_steps)
-        self.updates_per_step = float(updates_per_step)
-        self.replay: SegmentReplay | None = None
-        self.env_steps = 0
-        self.credit = 0.0
-        self.gradient_steps = 0
-
-    def _make_replay(self, num_envs: int) -> SegmentReplay:
-        """``capacity`` transitions in all, split evenly over the envs (no extras: SAC needs none)."""
-        return SegmentReplay(max(1, self.capacity // num_envs), num_envs, self.obs_dim, self.act_dim, extras={})
-
-    @property
-    def warming_up(self) -> bool:
-        return self.env_steps < self.warmup_steps
-
-    def add(self, rollout: Rollout) -> int:
-        """Store ``rollout``; returns the number of gradient steps due now (0 in warm-up)."""
-        if self.replay is None:
-            self.replay = self._make_replay(rollout.rewards.shape[1])
-        self.replay.append(rollout)
-        self.env_steps += rollout.num_steps
-        if self.warming_up:
-            return 0
-        self.credit += self.updates_per_step * rollout.num_steps
-        due = int(math.floor(self.credit))
-        self.credit -= due
-        return due
-
-    def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
-        assert self.replay is not None
-        return self.replay.sample_transitions(batch_size, generator)
-
-    def state_dict(self) -> dict:
-        return {"replay": self.replay.state_dict() if self.replay is not None else {},
-                "env_steps": self.env_steps, "credit": self.credit, "gradient_steps": self.gradient_steps}
-
-    def load_state_dict(self, state: dict) -> None:
-        replay = state["replay"]
-        self.replay = None
-        if replay and int(replay["num_envs"]) > 0:
-            self.replay = self._make_replay(int(replay["num_envs"]))
-            self.replay.load_state_dict(replay)
-        self.env_steps, self.credit = int(state["env_steps"]), float(state["credit"])
-        self.gradient_steps = int(state["gradient_steps"])
-
-
-def make_generator() -> torch.Generator:
-    """An algorithm's own generator, seeded from the global torch RNG (the run's seed)."""
-    return torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,)).item()))
 
 
 def uniform_actions(n: int, act_dim: int, generator: torch.Generator) -> torch.Tensor:
@@ -316,7 +228,8 @@ class SACCore:
         self.targets: dict[str, str] = {}  # target net name → online net name
         self.q = self.add_critic("q", QEnsemble(obs_dim, act_dim, c.hidden_sizes, 2, c.activation), c.critic_lr)
         self.temperature = EntropyTemperature(c.alpha_init, c.alpha_lr, c.target_entropy_per_dim * act_dim)
-        self.experience = Experience(obs_dim, act_dim, c.replay_size, c.warmup_steps, c.updates_per_step)
+        self.experience = Experience(obs_dim, act_dim, c.replay_size, c.warmup_steps,
+                                     updates_per_step=c.updates_per_step)
         self.episodes = EpisodeCosts()
 
     def add_critic(self, name: str, net: nn.Module, lr: float) -> nn.Module:
@@ -387,12 +300,8 @@ class SACCore:
         """One Adam step of net ``name`` on ``loss`` (gradient norm clipped if configured).
         Gradients are computed for that net's parameters only: the actor's loss runs through
         the critics, whose weights it must neither move nor spend a backward pass on."""
-        opt, params = self.optimizers[name], list(self.nets[name].parameters())
-        opt.zero_grad()
-        loss.backward(inputs=params)
-        if self.config.max_grad_norm > 0:
-            torch.nn.utils.clip_grad_norm_(params, self.config.max_grad_norm)
-        opt.step()
+        clipped_step(self.optimizers[name], self.nets[name].parameters(), loss, self.config.max_grad_norm,
+                     only_params=True)
 
     def fit_ensemble(self, name: str, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor) -> float:
         """½·MSE step of ensemble ``name`` towards ``target``; returns the loss per critic."""

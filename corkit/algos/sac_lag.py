@@ -63,8 +63,8 @@ import torch
 from corkit.algos.buffers import Rollout
 from corkit.algos.lagrange import LagrangeMultiplier
 from corkit.algos.pid_lagrange import PIDLagrangeMultiplier
-from corkit.algos.sac_common import (QEnsemble, SACCore, check_hidden_sizes, mean_stats, require,
-                                     soft_bellman_target, validate_sac_fields)
+from corkit.algos.offpolicy import check_hidden_sizes, require
+from corkit.algos.sac_common import QEnsemble, SACCore, mean_stats, soft_bellman_target, validate_sac_fields
 
 MULTIPLIERS = ("log", "pid")
 STEP_KEYS = ("value_loss", "cost_value_loss", "actor_loss", "entropy", "q_value", "cost_q_value", "bc_term")
@@ -111,6 +111,7 @@ class SACLagConfig:
 
 
 class SACLag:
+    accepts_demonstrations = False
     name = "sac-lag"
     Config = SACLagConfig
 
@@ -123,6 +124,13 @@ class SACLag:
         self.nets = self.sac.nets  # policy, q, q_target, cost_q, cost_q_target
         self.multiplier = (PIDLagrangeMultiplier(c.pid_kp, c.pid_ki, c.pid_kd) if c.multiplier == "pid"
                            else LagrangeMultiplier(c.multiplier_init, c.multiplier_lr))
+
+    # ----------------------------------------------------------------- the contract (corkit.algos.contract)
+    def rollout_policy(self):
+        return self.sac.explore
+
+    def take_phase_seconds(self, update_s: float) -> dict[str, float]:
+        return {}  # many small gradient steps: not timed by phase
 
     def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         return self.sac.explore(obs)

@@ -36,12 +36,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
+from corkit.algos.buffers import Rollout
 from corkit.algos.distributional import (QuantileCritics, distributional_lambda_targets, quantile_loss,
                                          truncated_ratios)
 from corkit.algos.nets import gaussian_kl
-from corkit.algos.squashed import SquashedTrustRegion, SquashedTrustRegionConfig, require, tanh_log_prob
+from corkit.algos.offpolicy import require
+from corkit.algos.squashed import SquashedCore, SquashedTrustRegionConfig, tanh_log_prob
 from corkit.algos.trc import sigma_unit
 
 _EPS = 1e-8
@@ -78,24 +81,55 @@ class SDACConfig(SquashedTrustRegionConfig):
                 f"entropy_coef must be a finite number ≥ 0 (got {self.entropy_coef})")
 
 
-class SDAC(SquashedTrustRegion):
+class SDAC:
     name = "sdac"
     Config = SDACConfig
     STATS = ("kl", "entropy", "multiplier", "value_loss", "cost_value_loss", "cost_estimate", "case",
              "line_search_beta", "cost_surrogate", "cost_std_estimate", "objective", "step_accepted",
-             "bc_log_likelihood", "targets_s", "critics_s", "policy_s")
+             "bc_log_likelihood")
+
+    EXTRAS = {"u": (-1,), "logp": ()}  # stored per step beside the transition (-1: act_dim)
+    accepts_demonstrations = True   # SDAC-TRPO / SDAC-TRC: + w·E_D[log π(a|s)]
 
     def __init__(self, obs_dim: int, act_dim: int, config: SDACConfig):
-        super().__init__(obs_dim, act_dim, config)
+        self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), config
         c = config
+        self.core = SquashedCore(self.name, obs_dim, act_dim, c, self.EXTRAS)
+        self.policy, self.normalizer = self.core.policy, self.core.normalizer
+        self.nets = self.core.nets  # policy, normalizer and the critics registered below
         self.sigma_unit = sigma_unit(c.risk)
 
         def critics() -> QuantileCritics:
             return QuantileCritics(obs_dim, act_dim, c.hidden_sizes, c.activation, c.n_critics, c.n_quantiles,
                                    c.init_std)
 
-        self.reward_critic = self.add_net("reward_critic", critics(), c.critic_lr)
-        self.cost_critic = self.add_net("cost_critic", critics(), c.critic_lr)
+        self.reward_critic = self.core.add_net("reward_critic", critics(), c.critic_lr)
+        self.cost_critic = self.core.add_net("cost_critic", critics(), c.critic_lr)
+
+    # ----------------------------------------------------------------- the contract (corkit.algos.contract)
+    def rollout_policy(self):
+        return self.core.explore
+
+    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        return self.core.explore(obs)
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        return self.core.act(obs, deterministic)
+
+    def set_demonstrations(self, states: np.ndarray, actions: np.ndarray, weight: float) -> None:
+        self.core.set_demonstrations(states, actions, weight)
+
+    def update(self, rollout: Rollout) -> dict[str, float]:
+        return self.core.update(rollout, self.learn, self.STATS)
+
+    def take_phase_seconds(self, update_s: float) -> dict[str, float]:
+        return self.core.take_phase_seconds()
+
+    def state_dict(self) -> dict:
+        return self.core.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        self.core.load_state_dict(state)
 
     # ----------------------------------------------------------------- targets
     @torch.no_grad()
@@ -103,13 +137,13 @@ class SDAC(SquashedTrustRegion):
         """The batch, flat: normalised obs, actions, and reward/cost target quantiles (B, N)."""
         c = self.config
         out: dict[str, list[torch.Tensor]] = {"obs": [], "actions": [], "reward_targets": [], "cost_targets": []}
-        for seg in self.draw_segments():
+        for seg in self.core.draw_segments():
             n, length = seg["rewards"].shape
             flat = lambda x: x.reshape(n * length, *x.shape[2:])  # noqa: E731
             obs, next_obs = flat(seg["obs"]), flat(seg["next_obs"])
             rho = truncated_ratios(tanh_log_prob(*self.policy(obs), flat(seg["u"])), flat(seg["logp"]),
                                    c.trace_clip).reshape(n, length)
-            next_actions = torch.tanh(self.policy.behaviour(next_obs, self.generator)["u"])
+            next_actions = torch.tanh(self.policy.behaviour(next_obs, self.core.generator)["u"])
             z_next = torch.cat([critic(next_obs, next_actions).reshape(n, length, -1).sort(dim=-1).values
                                 for critic in (self.reward_critic, self.cost_critic)])
             both = lambda x: torch.cat([x, x])  # noqa: E731  reward rows, then cost rows
@@ -125,19 +159,19 @@ class SDAC(SquashedTrustRegion):
     # ----------------------------------------------------------------- update
     def learn(self) -> dict[str, float]:
         c = self.config
-        t0 = self.clock()
+        t0 = self.core.clock()
         batch = self.targets()
-        t1 = self.clock()
+        t1 = self.core.clock()
         obs, actions = batch["obs"], batch["actions"]
-        value_loss = self.fit("reward_critic",
+        value_loss = self.core.fit("reward_critic",
                               lambda: quantile_loss(self.reward_critic(obs, actions), batch["reward_targets"]))
-        cost_value_loss = self.fit("cost_critic",
+        cost_value_loss = self.core.fit("cost_critic",
                                    lambda: quantile_loss(self.cost_critic(obs, actions), batch["cost_targets"]))
-        t2 = self.clock()
+        t2 = self.core.clock()
         stats = self.improve_policy(obs)
-        t3 = self.clock()
-        stats.update(value_loss=value_loss, cost_value_loss=cost_value_loss, targets_s=t1 - t0, critics_s=t2 - t1,
-                     policy_s=t3 - t2)
+        t3 = self.core.clock()
+        stats.update(value_loss=value_loss, cost_value_loss=cost_value_loss)
+        self.core.phase_s.update(targets_s=t1 - t0, critics_s=t2 - t1, policy_s=t3 - t2)
         return stats
 
     def improve_policy(self, obs: torch.Tensor) -> dict[str, float]:
@@ -145,9 +179,9 @@ class SDAC(SquashedTrustRegion):
         gamma = c.gamma
         with torch.no_grad():
             old_mean, old_log_std = self.policy(obs)
-            eps = torch.randn(old_mean.shape, generator=self.generator)
+            eps = torch.randn(old_mean.shape, generator=self.core.generator)
         old_std = old_log_std.exp()
-        imitation = self.imitation_term()
+        imitation = self.core.imitation_term()
         # The π_old terms are the first evaluation's own values (same ε, same parameters), so
         # they are taken from it rather than computed by an extra pass through both critics.
         old: dict[str, torch.Tensor] = {}
@@ -170,11 +204,11 @@ class SDAC(SquashedTrustRegion):
             cost = (cvar - gamma * old["cvar"]) / (1 - gamma)
             return objective, cost, gaussian_kl(old_mean, old_std, mean, log_std.exp())
 
-        stats = self.policy_step(surrogates, c.max_kl, c.kl_tolerance * c.max_kl, obs, old_mean, old_std)
+        stats = self.core.policy_step(surrogates, c.max_kl, c.kl_tolerance * c.max_kl, obs, old_mean, old_std)
         with torch.no_grad():
             mean, log_std = self.policy(obs)
             entropy = float(-tanh_log_prob(mean, log_std, mean + eps * log_std.exp()).mean())
-            bc = float(imitation()) / self.demos.weight if imitation is not None else math.nan
+            bc = float(imitation()) / self.core.demos.weight if imitation is not None else math.nan
         z = old["cost_z"]
         m = float(z.mean())
         stats.update(entropy=entropy, cost_estimate=m,

@@ -16,14 +16,13 @@ of :mod:`corkit.algos.trust_region`, and a backtracking line search that accepts
 fraction whose KL ≤ ``accept_kl``, whose objective did not fall (in the cases where the reward
 step is taken) and whose cost surrogate rose by at most max(limit − cost, 0).
 
-**The shared algorithm** (:class:`SquashedTrustRegion`): warm-up with random tanh(N(0, 1))
-actions, a per-env :class:`~corkit.algos.replay.SegmentReplay` (created on the first update,
-when the number of envs is known: ``replay_size // num_envs`` per env), segment draws of
-"latest ``n_steps/N`` + one random window" per env, the optional imitation term, critic
-fitting with NaN checks, and persistence of networks, optimisers, counters, the replay and
-the algorithm's own random generator (seeded from torch's global generator at construction,
-so a seeded trainer gives identical runs). SDAC and OffTRC subclass it once and write
-:meth:`SquashedTrustRegion.learn`.
+**The shared core** (:class:`SquashedCore`, a component: :mod:`corkit.algos.offpolicy` says
+why): warm-up with random tanh(N(0, 1)) actions, the replay (:class:`~corkit.algos.offpolicy.
+Experience`: per env ``replay_size // num_envs``), segment draws of "latest ``n_steps/N`` + one
+random window" per env, the optional imitation term, critic fitting with NaN checks, phase
+timing, and persistence of networks, optimisers, counters, the replay and the algorithm's own
+random generator. SDAC and OffTRC each hold one (``self.core``), register their critics with
+:meth:`SquashedCore.add_net` and write their own ``learn``.
 """
 
 from __future__ import annotations
@@ -41,8 +40,9 @@ from torch import nn
 from corkit.algos import trust_region as tr
 from corkit.algos.buffers import Rollout
 from corkit.algos.imitation import Demonstrations, log_likelihood, squash_log_det
+from corkit.algos.contract import PHASES
 from corkit.algos.nets import ObsNormalizer, gaussian_kl, load_modules_state, mlp, modules_state
-from corkit.algos.replay import SegmentReplay
+from corkit.algos.offpolicy import Experience, check_common, check_hidden_sizes, clipped_step, make_generator, require
 from corkit.errors import CorkitError
 
 LOG_STD_MIN, LOG_STD_MAX = -4.0, 2.0
@@ -137,11 +137,6 @@ def closed_form_step(params: Sequence[nn.Parameter],
 
 
 # ----------------------------------------------------------------------------- config
-def require(ok: bool, message: str) -> None:
-    if not ok:
-        raise CorkitError(message)
-
-
 @dataclass
 class SquashedTrustRegionConfig:
     n_steps: int = 1000             # env steps between updates, summed over the envs
@@ -174,62 +169,58 @@ class SquashedTrustRegionConfig:
         return self.cost_limit / (1.0 - self.gamma)
 
     def __post_init__(self) -> None:
-        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)  # TOML gives a list
-        for name in ("n_steps", "batch_size", "replay_size", "value_epochs", "cg_iters", "max_backtracks",
-                     "bc_batch_size", "fisher_subsample"):
+        self.hidden_sizes = check_hidden_sizes(self.hidden_sizes)  # TOML gives a list
+        check_common(self)
+        for name in ("replay_size", "value_epochs", "cg_iters", "max_backtracks", "bc_batch_size",
+                     "fisher_subsample"):
             require(int(getattr(self, name)) >= 1, f"{name} must be at least 1 (got {getattr(self, name)})")
-        require(self.warmup_steps >= 0, f"warmup_steps must be ≥ 0 (got {self.warmup_steps})")
         require(self.batch_size >= self.n_steps, f"batch_size ({self.batch_size}) must be ≥ n_steps ({self.n_steps}): "
                 f"each batch holds the newest n_steps transitions")
         require(self.replay_size >= self.batch_size,
                 f"replay_size ({self.replay_size}) must be ≥ batch_size ({self.batch_size})")
-        require(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
-                f"hidden_sizes must be positive layer widths, e.g. [512, 512] (got {list(self.hidden_sizes)})")
-        require(self.activation in ("relu", "tanh", "elu"),
-                f"activation must be relu, tanh or elu (got '{self.activation}')")
         require(LOG_STD_MIN <= self.log_std_init <= LOG_STD_MAX,
                 f"log_std_init must lie in [{LOG_STD_MIN}, {LOG_STD_MAX}] (got {self.log_std_init})")
-        require(0.0 < self.gamma < 1.0, f"gamma must lie in (0, 1) (got {self.gamma})")
         require(0.0 <= self.td_lambda <= 1.0, f"td_lambda must lie in [0, 1] (got {self.td_lambda})")
-        for name in ("init_std", "critic_lr", "max_kl", "cg_damping"):
+        for name in ("init_std", "max_kl", "cg_damping"):
             v = getattr(self, name)
             require(math.isfinite(v) and v > 0, f"{name} must be a finite number > 0 (got {v})")
-        require(self.max_grad_norm >= 0, f"max_grad_norm must be ≥ 0 (got {self.max_grad_norm})")
         require(0.0 < self.line_decay < 1.0, f"line_decay must lie in (0, 1) (got {self.line_decay})")
         require(0.0 < self.risk <= 1.0, f"risk (the CVaR level α) must lie in (0, 1] (got {self.risk})")
-        require(math.isfinite(self.cost_limit) and self.cost_limit >= 0,
-                f"cost_limit must be a finite number ≥ 0 (got {self.cost_limit})")
 
 
-# ----------------------------------------------------------------------------- algorithm
-class SquashedTrustRegion:
-    """Base of SDAC and OffTRC; subclasses set ``name``, ``Config``, ``EXTRAS``, ``STATS`` and
-    write :meth:`learn`."""
+# ----------------------------------------------------------------------------- the core
+class SquashedCore:
+    """What SDAC and OffTRC hold: the policy, the normaliser, the replay, the generator, the
+    demonstrations, critic fitting, the closed-form step and persistence.
 
-    name = "squashed-trust-region"
-    Config = SquashedTrustRegionConfig
-    EXTRAS: dict[str, tuple[int, ...]] = {"u": (-1,), "logp": ()}  # stored per step (-1: act_dim)
-    STATS: tuple[str, ...] = ()                                     # keys learn() returns
+    ``extras``: what the replay stores per step beside the transition (shape, −1 = act_dim);
+    ``name``: the algorithm's name, for error messages."""
 
-    def __init__(self, obs_dim: int, act_dim: int, config: SquashedTrustRegionConfig):
-        self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), config
+    def __init__(self, name: str, obs_dim: int, act_dim: int, config: SquashedTrustRegionConfig,
+                 extras: dict[str, tuple[int, ...]]):
+        self.name, self.obs_dim, self.act_dim, self.config = name, int(obs_dim), int(act_dim), config
         c = config
+        self.extras = dict(extras)
         self.policy = TanhGaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init, c.init_std)
         self.normalizer = ObsNormalizer(obs_dim, enabled=c.normalize_obs)
         self.nets: dict[str, nn.Module] = {"policy": self.policy, "normalizer": self.normalizer}
         self.optimizers: dict[str, torch.optim.Optimizer] = {}
-        # One generator for everything the algorithm draws, seeded from the global one.
-        self.generator = torch.Generator().manual_seed(int(torch.randint(0, 2**62, ()).item()))
-        self.replay: SegmentReplay | None = None
-        self.steps_seen = 0  # env steps received through update()
+        self.generator = make_generator()  # everything the algorithm draws
+        self.experience = Experience(obs_dim, act_dim, c.replay_size, c.warmup_steps, self.extras,
+                                     min_batch=c.batch_size)
         self.updates = 0     # updates that trained (after warm-up)
         self.demos: Demonstrations | None = None
+        self.phase_s = dict.fromkeys(PHASES, 0.0)  # the last update's, for metrics.csv
 
     def add_net(self, name: str, net: nn.Module, lr: float | None = None) -> nn.Module:
         self.nets[name] = net
         if lr is not None:
             self.optimizers[name] = torch.optim.Adam(net.parameters(), lr=lr)
         return net
+
+    @property
+    def replay(self):
+        return self.experience.replay
 
     # ----------------------------------------------------------------- acting
     def _obs(self, obs: np.ndarray) -> tuple[torch.Tensor, bool]:
@@ -241,11 +232,11 @@ class SquashedTrustRegion:
         """Actions in [−1, 1] for the N envs' raw observations, and the per-env extras the
         replay keeps (``u``, ``logp`` …); random during the first ``warmup_steps``."""
         x, _ = self._obs(obs)
-        if self.steps_seen < self.config.warmup_steps:
+        if self.experience.warming_up:
             b = random_behaviour(x.shape[0], self.act_dim, self.generator)
         else:
             b = self.policy.behaviour(x, self.generator)
-        extras = {k: b[k].numpy().astype(np.float32) for k in self.EXTRAS}
+        extras = {k: b[k].numpy().astype(np.float32) for k in self.extras}
         return torch.tanh(b["u"]).numpy().astype(np.float32), extras
 
     @torch.no_grad()
@@ -265,31 +256,25 @@ class SquashedTrustRegion:
         self.demos = Demonstrations(states, actions, weight, self.obs_dim, self.act_dim)
 
     # ----------------------------------------------------------------- updating
-    def update(self, rollout: Rollout) -> dict[str, float]:
-        """Store the rollout; once past warm-up, train on a fresh batch of segments."""
-        if self.replay is None:
-            self.replay = self._new_replay(rollout.rewards.shape[1])
-        self.replay.append(rollout)
-        self.steps_seen += rollout.num_steps
-        if self.steps_seen < self.config.warmup_steps:
-            stats = {k: math.nan for k in self.STATS}
+    def update(self, rollout: Rollout, learn: Callable[[], dict[str, float]],
+               stat_keys: Sequence[str]) -> dict[str, float]:
+        """Store the rollout; once past warm-up, ``learn()`` on a fresh batch of segments."""
+        self.experience.add(rollout)
+        self.phase_s = dict.fromkeys(PHASES, 0.0)
+        if self.experience.warming_up:
+            stats = {k: math.nan for k in stat_keys}
             stats["warmup"] = 1.0
         else:
-            stats = self.learn()
+            stats = learn()
             stats["warmup"] = 0.0
             self.updates += 1
         self.normalizer.update(torch.as_tensor(rollout.flat("obs")))  # used from the next update on
         return stats
 
-    def learn(self) -> dict[str, float]:
-        raise NotImplementedError
-
-    def _new_replay(self, num_envs: int) -> SegmentReplay:
-        per_env = self.config.replay_size // num_envs
-        require(per_env >= max(1, self.config.batch_size // num_envs),
-                f"replay_size {self.config.replay_size} leaves {per_env} transitions per env for {num_envs} envs, "
-                f"fewer than a batch needs")
-        return SegmentReplay(per_env, num_envs, self.obs_dim, self.act_dim, self.EXTRAS)
+    def take_phase_seconds(self) -> dict[str, float]:
+        """The last update's phases (zeros in warm-up), timed inside ``learn``."""
+        phases, self.phase_s = self.phase_s, dict.fromkeys(PHASES, 0.0)
+        return phases
 
     def draw_segments(self) -> list[dict[str, torch.Tensor]]:
         """Per env the newest n_steps/N transitions and one random window (batch_size/N in all)."""
@@ -329,11 +314,7 @@ class SquashedTrustRegion:
                 raise CorkitError(f"{self.name}: NaN/inf in the {name} loss (update {self.updates + 1}, epoch "
                                   f"{epoch + 1}); training stopped — lower critic_lr or check the rewards")
             first = value if epoch == 0 else first
-            opt.zero_grad()
-            loss.backward()
-            if c.max_grad_norm > 0:
-                nn.utils.clip_grad_norm_(net.parameters(), c.max_grad_norm)
-            opt.step()
+            clipped_step(opt, net.parameters(), loss, c.max_grad_norm)
         return first
 
     def policy_step(self, surrogates, max_kl: float, accept_kl: float, obs: torch.Tensor, old_mean: torch.Tensor,
@@ -358,20 +339,18 @@ class SquashedTrustRegion:
     def state_dict(self) -> dict:
         """Networks, optimisers, counters, the generator and the replay; tensors and numbers
         only (a deep copy), loadable with ``torch.load(weights_only=True)``."""
+        replay = self.experience.state_dict()["replay"]
         return {**modules_state(self.nets, self.optimizers), **copy.deepcopy({
-            "counters": {"steps_seen": self.steps_seen, "updates": self.updates},
+            "counters": {"env_steps": self.experience.env_steps, "updates": self.updates},
             "generator": self.generator.get_state(),
-            "replay": self.replay.state_dict() if self.replay is not None else {},
+            "replay": replay,
         })}
 
     def load_state_dict(self, state: dict) -> None:
         load_modules_state(self.nets, self.optimizers, state)
-        self.steps_seen = int(state["counters"]["steps_seen"])
-        self.updates = int(state["counters"]["updates"])
+        counters = state["counters"]
+        # checkpoints written before the counter's rename call it steps_seen
+        env_steps = counters["env_steps"] if "env_steps" in counters else counters["steps_seen"]
+        self.experience.load_state_dict({"replay": state.get("replay") or {}, "env_steps": int(env_steps)})
+        self.updates = int(counters["updates"])
         self.generator.set_state(state["generator"])
-        replay = state.get("replay") or {}
-        if int(replay.get("num_envs", 0)) > 0:
-            self.replay = self._new_replay(int(replay["num_envs"]))
-            self.replay.load_state_dict(replay)
-        else:
-            self.replay = None

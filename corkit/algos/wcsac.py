@@ -66,7 +66,8 @@ from torch import nn
 
 from corkit.algos.buffers import Rollout
 from corkit.algos.nets import mlp
-from corkit.algos.sac_common import SACCore, check_hidden_sizes, mean_stats, require, validate_sac_fields
+from corkit.algos.offpolicy import check_hidden_sizes, require
+from corkit.algos.sac_common import SACCore, mean_stats, validate_sac_fields
 
 LN2 = math.log(2.0)
 STEP_KEYS = ("value_loss", "cost_value_loss", "actor_loss", "entropy", "q_value", "cost_estimate", "damping")
@@ -181,6 +182,7 @@ class WCSACConfig:
 
 
 class WCSAC:
+    accepts_demonstrations = False
     name = "wcsac"
     Config = WCSACConfig
 
@@ -192,6 +194,13 @@ class WCSAC:
                                           c.critic_lr)
         self.nets = self.sac.nets  # policy, q, q_target, cost_z, cost_z_target
         self.multiplier = SoftplusMultiplier(c.multiplier_lr)
+
+    # ----------------------------------------------------------------- the contract (corkit.algos.contract)
+    def rollout_policy(self):
+        return self.sac.explore
+
+    def take_phase_seconds(self, update_s: float) -> dict[str, float]:
+        return {}  # many small gradient steps: not timed by phase
 
     def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         return self.sac.explore(obs)

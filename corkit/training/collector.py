@@ -9,9 +9,9 @@
   final info, and a truncated step bootstraps from the final observation.
 * CoR shaping (when on) is applied to the finished rollout in one batched call
   (:mod:`corkit.training.shaping`: additive or potential-based).
-* Acting is cheap per step: an algorithm with ``rollout_actor()`` (the on-policy family) hands
-  a frozen acting function for the rollout (same numbers as ``act``, without its per-call
-  overhead), and torch runs on one thread while the batch is small (≤
+* Acting is cheap per step: the algorithm's ``rollout_policy()`` (:mod:`corkit.algos.contract`)
+  is taken once per rollout — the on-policy family hands a frozen acting function (same numbers
+  as ``act``, without its per-call overhead) — and torch runs on one thread while the batch is small (≤
   :data:`ACT_THREADS_MAX_BATCH` envs): a forward pass of a few rows cannot use a second
   thread, and waking one costs far more than the pass on a busy CPU (a 512×512 forward at
   batch 1 measured 13.7 ms with two threads, 0.33 ms with one). The thread count is restored
@@ -37,7 +37,7 @@ import torch
 
 from corkit import envs
 from corkit.envs import episode_seed
-from corkit.algos.buffers import RolloutBuffer
+from corkit.algos.buffers import RolloutBuffer, episode_sums
 from corkit.training.shaping import CorShaper
 from corkit.training.vector import INFO_KEYS, SameStepVectorEnv
 
@@ -128,28 +128,6 @@ class FinishedEpisode:
     length: int
 
 
-def episode_sums(values: np.ndarray, finished: list[FinishedEpisode], carried: np.ndarray) -> list[float]:
-    """Σ ``values`` (T, N) over each finished episode, in the order of ``finished``.
-
-    An episode that began in an earlier rollout adds ``carried[env]``, what it summed there;
-    ``carried`` is then updated in place to the sums of the episodes still running."""
-    totals = np.cumsum(values, axis=0)
-    last_end: dict[int, int] = {}  # env → the row its previous episode in this rollout ended at
-
-    def since_last_end(t: int, env: int) -> float:
-        prev = last_end.get(env)
-        return float(totals[t, env] - totals[prev, env]) if prev is not None \
-            else float(totals[t, env] + carried[env])
-
-    sums = []
-    for ep in finished:
-        sums.append(since_last_end(ep.t, ep.env))
-        last_end[ep.env] = ep.t
-    for env in range(values.shape[1]):
-        carried[env] = since_last_end(values.shape[0] - 1, env)
-    return sums
-
-
 @dataclass
 class CollectStats:
     episodes: list[EpisodeStats] = field(default_factory=list)
@@ -217,7 +195,7 @@ class Collector:
         CoR depends only on states, so it is evaluated in one batched call over all T·N
         collected states after the rollout (per-step calls on one or a few states would cost
         more in call overhead than in arithmetic). Episode sums of the shaping terms come from
-        a cumulative sum over each env's column (:func:`episode_sums`).
+        a cumulative sum over each env's column (:func:`corkit.algos.buffers.episode_sums`).
         """
         stats = CollectStats()
         start = time.perf_counter()
@@ -238,21 +216,15 @@ class Collector:
                finished: list[FinishedEpisode]) -> None:
         """Step the vector env until ``buffer`` is full (raw rewards and costs)."""
         n, act_dim = self.num_envs, self.act_dim
-        explore = getattr(algo, "explore", None)
-        if explore is None:  # on-policy: a frozen acting function for this rollout, else act()
-            maker = getattr(algo, "rollout_actor", None)
-            act = maker() if maker is not None else algo.act
+        policy = algo.rollout_policy()  # the contract (corkit.algos.contract): one per rollout
         unit_box = bool(np.all(self.action_low == -1.0) and np.all(self.action_high == 1.0))
         running = self.running
         clock, env_s, act_s = time.perf_counter, 0.0, 0.0
         while not buffer.full:
             obs = self.obs
             t0 = clock()
-            if explore is not None:  # off-policy: the behaviour log-prob etc. go into the rollout
-                actions, extras = explore(obs)
-                actions = np.asarray(actions, dtype=np.float32).reshape(n, act_dim)
-            else:
-                actions, extras = np.asarray(act(obs), dtype=np.float32).reshape(n, act_dim), None
+            actions, extras = policy(obs)  # extras: e.g. the behaviour log-prob an off-policy replay keeps
+            actions = np.asarray(actions, dtype=np.float32).reshape(n, act_dim)
             env_actions = np.clip(actions, -1.0, 1.0) if unit_box else self.to_env(actions)
             t1 = clock()
             next_obs, rewards, terminated, truncated, infos = self.vec.step(env_actions)
@@ -297,8 +269,9 @@ class Collector:
             next_cor = self._next_cor(buffer, cor)
         f_r, f_c = self.shaper.terms(cor, next_cor, buffer.terminated)
         buffer.rewards, buffer.costs = buffer.rewards + f_r, buffer.costs + f_c
-        return (episode_sums(f_r, finished, self._shaping_carried[0]),
-                episode_sums(f_c, finished, self._shaping_carried[1]))
+        # in (t, env) order, as ``finished`` was collected
+        return (list(episode_sums(f_r, buffer.dones, self._shaping_carried[0])),
+                list(episode_sums(f_c, buffer.dones, self._shaping_carried[1])))
 
     def _next_cor(self, buffer: RolloutBuffer, cor: np.ndarray) -> np.ndarray:
         """CoR(s_t+1) of every step. Within an episode s_t+1 is the next row's observation,

@@ -129,8 +129,8 @@ class TrainConfig:
         if self.bc.dataset is not None:
             if not (math.isfinite(self.bc.weight) and self.bc.weight > 0):
                 raise CorkitError(f"--bc-weight must be a finite number > 0 (got {self.bc.weight})")
-            if not hasattr(algos.get(self.algo), "set_demonstrations"):
-                with_bc = [n for n in algos.names() if hasattr(algos.get(n), "set_demonstrations")]
+            if not algos.get(self.algo).accepts_demonstrations:
+                with_bc = [n for n in algos.names() if algos.get(n).accepts_demonstrations]
                 raise CorkitError(f"--bc-dataset applies to {', '.join(with_bc)}; algorithm '{self.algo}' "
                                   f"has no log-likelihood term")
         if self.cor.enabled and not self.cor.store:

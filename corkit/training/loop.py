@@ -24,7 +24,7 @@ import torch
 
 from corkit import __version__, algos, envs, fsio
 from corkit.algos.buffers import Rollout, RolloutBuffer
-from corkit.algos.nets import GaussianPolicy
+from corkit.algos.base import OnPolicyAlgorithm
 from corkit.errors import CorkitError
 from corkit.training import checkpoint as ckpt
 from corkit.training.collector import Collector, CollectStats
@@ -233,8 +233,7 @@ def _iterate(run: _Run, iteration: int) -> dict[str, Any]:
     t1 = time.perf_counter()
     stats = run.algo.update(batch)
     update_s = time.perf_counter() - t1
-    if hasattr(run.algo, "take_phase_seconds"):  # the on-policy family times its phases itself
-        stats = {**stats, **run.algo.take_phase_seconds(update_s)}
+    stats = {**stats, **run.algo.take_phase_seconds(update_s)}  # the one route of phase times
     _check_update(run.algo, stats, iteration, run.last_ckpt)
     c = run.counters
     c["iteration"] = iteration
@@ -263,7 +262,7 @@ def _save(run: _Run) -> Path:
     config, acfg, algo, collector, counters = run.config, run.acfg, run.algo, run.collector, run.counters
     # "gaussian": the on-policy family's policy + normaliser, rebuilt alone by load_policy;
     # "algorithm": any other policy (tanh-Gaussian, …), acted through the rebuilt algorithm.
-    gaussian = isinstance(getattr(algo, "policy", None), GaussianPolicy)
+    gaussian = isinstance(algo, OnPolicyAlgorithm)
     policy_meta = {
         "kind": "gaussian" if gaussian else "algorithm",
         "obs_dim": collector.obs_dim, "act_dim": collector.act_dim,

@@ -23,7 +23,8 @@ def make(**over):
 
 
 def run(algo, collector, updates, per_env=50):
-    return [algo.update(collector.collect(algo, per_env)) for _ in range(updates)]
+    """``updates`` updates on fresh rollouts; each one's stats with its phase times, as the trainer merges them."""
+    return [{**algo.update(collector.collect(algo, per_env)), **algo.take_phase_seconds(0.0)} for _ in range(updates)]
 
 
 def test_registry_and_reference_defaults():

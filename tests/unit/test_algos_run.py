@@ -158,13 +158,14 @@ def test_collection_and_update_see_identically_normalised_observations(name):
     seen = []
     policy_forward = algo.policy.forward
     algo.policy.forward = lambda x: (seen.append(x.detach().clone()), policy_forward(x))[1]
-    algo.rollout_actor = None  # act() through forward, to watch it (the frozen actor equals it: test_rollout_speed*)
+    # act() through forward, to watch it (the frozen actor equals it: test_rollout_speed*)
+    algo.rollout_policy = lambda: (lambda obs: (algo.act(obs), None))
     batch, _ = rollout(algo)
     collected = torch.cat(seen)  # (T·N, obs_dim) in collection order, as Rollout.flat orders them
     used = []
     tensors = algo.tensors
     algo.tensors = lambda b: (used.append(tensors(b)), used[-1])[1]
-    del algo.policy.forward, algo.rollout_actor
+    del algo.policy.forward, algo.rollout_policy
     count = float(algo.normalizer.count)
     algo.update(batch)
     assert torch.equal(used[0]["obs"], collected)  # the update sees what the policy acted on

@@ -8,11 +8,12 @@ import pytest
 import torch
 
 from corkit import envs
-from corkit.algos.buffers import Rollout
+from corkit.algos.buffers import Rollout, episode_sums
 from corkit.algos.lagrange import LagrangeMultiplier
 from corkit.algos.pid_lagrange import PIDLagrangeMultiplier
-from corkit.algos.sac_common import (EntropyTemperature, EpisodeCosts, Experience, QEnsemble, SACCore,
-                                     finished_episodes, polyak_update, soft_bellman_target)
+from corkit.algos.offpolicy import Experience
+from corkit.algos.sac_common import (EntropyTemperature, EpisodeCosts, QEnsemble, SACCore, polyak_update,
+                                     soft_bellman_target)
 from corkit.algos.sac_lag import SACLagConfig
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
@@ -170,14 +171,15 @@ def brute_episode_sums(costs, dones, carry_cost, carry_len):
     return np.array(sums), np.array(lengths), np.array(acc), np.array(length)
 
 
-def test_finished_episodes_matches_brute_force_across_rollouts():
+def test_episode_sums_match_brute_force_across_rollouts():
     rng = np.random.default_rng(0)
-    carry_c, carry_l = np.zeros(3), np.zeros(3, np.int64)
-    b_c, b_l = carry_c.copy(), carry_l.copy()
+    carry_c, carry_l = np.zeros(3), np.zeros(3)
+    b_c, b_l = carry_c.copy(), np.zeros(3, np.int64)
     for _ in range(4):
         costs = rng.random((7, 3))
         dones = rng.random((7, 3)) < 0.25
-        s, l, carry_c, carry_l = finished_episodes(costs, dones, carry_c, carry_l)
+        s = episode_sums(costs, dones, carry_c)          # carries updated in place
+        l = episode_sums(np.ones((7, 3)), dones, carry_l)
         bs, bl, b_c, b_l = brute_episode_sums(costs, dones, b_c, b_l)
         np.testing.assert_allclose(s, bs)
         np.testing.assert_array_equal(l, bl)

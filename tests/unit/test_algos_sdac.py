@@ -59,7 +59,8 @@ def params(algo):
 
 
 def run(algo, collector, updates, per_env=50):
-    return [algo.update(collector.collect(algo, per_env)) for _ in range(updates)]
+    """``updates`` updates on fresh rollouts; each one's stats with its phase times, as the trainer merges them."""
+    return [{**algo.update(collector.collect(algo, per_env)), **algo.take_phase_seconds(0.0)} for _ in range(updates)]
 
 
 # ----------------------------------------------------------------------------- pieces
@@ -164,7 +165,7 @@ def test_explore_is_random_during_warm_up_then_follows_the_policy():
     assert abs(ex["u"].mean()) < 0.1 and abs(ex["u"].std() - 1) < 0.05          # u ~ N(0, 1)
     np.testing.assert_allclose(ex["logp"], tanh_log_prob(torch.zeros(4000, 1), torch.zeros(4000, 1),
                                                          torch.as_tensor(ex["u"])).numpy(), rtol=1e-5)
-    algo.steps_seen = 100
+    algo.core.experience.env_steps = 100
     a, ex = algo.explore(obs)
     assert abs(ex["u"].mean() - 2.0) < 0.1 and np.all(np.abs(a) <= 1)
     with torch.no_grad():
@@ -182,7 +183,7 @@ def test_warm_up_updates_only_store_and_report_nan():
     stats = algo.update(col.collect(algo, 50))  # 100 of 200 warm-up steps
     assert stats["warmup"] == 1.0 and set(SDAC.STATS) <= set(stats)
     assert all(math.isnan(stats[k]) for k in SDAC.STATS)
-    assert len(algo.replay) == 100 and all(torch.equal(v, params(algo)[k]) for k, v in before.items())
+    assert len(algo.core.replay) == 100 and all(torch.equal(v, params(algo)[k]) for k, v in before.items())
 
 
 # ----------------------------------------------------------------------------- updates
@@ -205,7 +206,7 @@ def test_updates_run_on_the_toy_cmdp_within_the_trust_region(with_bc):
     after = params(algo)
     assert not torch.equal(before["policy.net.0.weight"], after["policy.net.0.weight"])
     assert not torch.equal(before["reward_critic.critics.0.0.weight"], after["reward_critic.critics.0.0.weight"])
-    assert len(algo.replay) == 500 and algo.updates == 4 and algo.steps_seen == 500
+    assert len(algo.core.replay) == 500 and algo.core.updates == 4 and algo.core.experience.env_steps == 500
 
 
 def test_the_imitation_term_pulls_the_policy_towards_the_expert():
@@ -241,7 +242,7 @@ def test_state_dict_round_trip_continues_with_an_identical_update():
     b = make()
     b.load_state_dict(through_file(a.state_dict()))
     pa, pb = params(a), params(b)
-    assert all(torch.equal(pa[k], pb[k]) for k in pa) and b.steps_seen == a.steps_seen
+    assert all(torch.equal(pa[k], pb[k]) for k in pa) and b.core.experience.env_steps == a.core.experience.env_steps
     explore_a, explore_b = a.explore(rollout.obs[0]), b.explore(rollout.obs[0])
     np.testing.assert_array_equal(explore_a[0], explore_b[0])
     sa, sb = a.update(rollout), b.update(rollout)

@@ -71,9 +71,10 @@ def test_the_episode_identity_holds_on_a_rollout(tmp_path, position_store):
     collector.shaper = CorShaper(position_store, "reward", lambda_r=lam, shaping="potential", gamma=gamma)
     buffer = RolloutBuffer(120, 2, 2, 1)  # 50-step episodes: two whole ones and a piece per env
 
-    class Random:
-        def act(self, obs):
-            return np.random.default_rng(0).uniform(-1, 1, size=(len(obs), 1))
+    class Random:  # the collection side of the algorithm contract, nothing else
+        def rollout_policy(self):
+            rng = np.random.default_rng(0)
+            return lambda obs: (rng.uniform(-1, 1, size=(len(obs), 1)), None)
 
     raw = []
     original_add = buffer.add

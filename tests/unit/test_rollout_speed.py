@@ -75,7 +75,7 @@ def _comparable(run_dir):
 def _plain_path(monkeypatch):
     """The reference path: ``algo.act`` per step, the configured thread count throughout and
     gymnasium's own SyncVectorEnv."""
-    monkeypatch.delattr(OnPolicyAlgorithm, "rollout_actor")
+    monkeypatch.setattr(OnPolicyAlgorithm, "rollout_policy", lambda self: (lambda obs: (self.act(obs), None)))
     monkeypatch.setattr(collector_mod, "SameStepVectorEnv", lambda fns, keys: SyncVectorEnv(
         fns, autoreset_mode=AutoresetMode.SAME_STEP))
 
