@@ -44,6 +44,11 @@ def _named(exc: OSError, path: Path) -> OSError:
     return OSError(exc.errno, exc.strerror or os.strerror(exc.errno), str(path))  # keeps the subclass
 
 
+def naming(exc: OSError, path: str | os.PathLike) -> OSError:
+    """``exc`` naming ``path`` when it names no file, for a writer that catches it itself."""
+    return _named(exc, Path(path))
+
+
 def fsync_dir(path: str | os.PathLike) -> None:
     """Make a directory's entries (new names, renames) durable."""
     fd = os.open(os.fspath(path), os.O_RDONLY)

@@ -12,6 +12,7 @@ not depend on. The batch axis is dynamic.
 
 from __future__ import annotations
 
+import io
 import json
 import warnings
 from pathlib import Path
@@ -37,23 +38,32 @@ def require_onnx():
     return onnx, onnxruntime
 
 
+def _write_file(path: Path, data: bytes) -> None:
+    # Both formats are serialised in memory (a policy is small) and written here by Python:
+    # torch's C++ writers abort the process or raise a bare RuntimeError when the disk fills,
+    # where a Python write raises the OSError (ENOSPC) the CLI turns into one line.
+    with open(path, "wb") as fh:
+        fh.write(data)
+
+
 # ----------------------------------------------------------------------------- ONNX
 def write_onnx(module: torch.nn.Module, path: Path, obs_dim: int, metadata: dict[str, str]) -> None:
     onnx, _ = require_onnx()
     example = torch.zeros(2, int(obs_dim), dtype=torch.float32)
     with warnings.catch_warnings():  # the deprecation notice of the TorchScript-based exporter
         warnings.simplefilter("ignore")
-        torch.onnx.export(module, (example,), str(path), dynamo=False, opset_version=OPSET,
+        buffer = io.BytesIO()
+        torch.onnx.export(module, (example,), buffer, dynamo=False, opset_version=OPSET,
                           input_names=[INPUT], output_names=[OUTPUT],
                           dynamic_axes={INPUT: {0: "batch"}, OUTPUT: {0: "batch"}}, do_constant_folding=True)
-    model = onnx.load(str(path))
+    model = onnx.load_from_string(buffer.getvalue())
     del model.metadata_props[:]
     for key, value in metadata.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
     model.producer_name = "corkit"
     onnx.checker.check_model(model)
-    onnx.save(model, str(path))
+    _write_file(path, model.SerializeToString())
 
 
 def run_onnx(path: Path) -> Callable[[np.ndarray], np.ndarray]:
@@ -80,7 +90,9 @@ def write_torchscript(module: torch.nn.Module, path: Path, obs_dim: int, metadat
         warnings.simplefilter("ignore")
         with torch.no_grad():
             traced = torch.jit.trace(module, (example,), check_trace=False)
-        torch.jit.save(traced, str(path), _extra_files={TORCHSCRIPT_META: json.dumps(metadata, sort_keys=True)})
+        buffer = io.BytesIO()
+        torch.jit.save(traced, buffer, _extra_files={TORCHSCRIPT_META: json.dumps(metadata, sort_keys=True)})
+    _write_file(path, buffer.getvalue())
 
 
 def _load_torchscript(path: Path, extra: dict[str, str] | None = None):

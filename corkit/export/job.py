@@ -220,6 +220,13 @@ def run_export(cfg: ExportConfig) -> ExportResult:
             formats.FORMATS[fmt]["write"](module, tmp, loaded.obs_dim, metadata)
             if cfg.verify:
                 diff = _verify(tmp, fmt, obs, expected, metadata, loaded.policy_id, out)
+    except OSError as exc:
+        _remove_empty(created)
+        if fsio.os_error_line(exc) is not None:
+            raise  # a full disk, a read-only place: the CLI's one line names the file
+        # a place the checks above cannot see is unusable (/proc, a vanished folder)
+        reason = os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
+        raise CorkitError(f"cannot write --out {out} ({reason}); choose another --out") from None
     except BaseException:
         _remove_empty(created)
         raise

@@ -107,8 +107,15 @@ def save(run_dir: Path, iteration: int, payload: dict[str, Any], keep: int = 3) 
     path.parent.mkdir(parents=True, exist_ok=True)
     data = {"format": FORMAT, "version": VERSION, **payload}
     data["digest"] = digest(data)
-    with fsio.atomic_open(path, "wb") as fh:
-        torch.save(data, fh)
+    try:
+        with fsio.atomic_open(path, "wb") as fh:
+            torch.save(data, fh)
+    except RuntimeError as exc:
+        # torch's zip writer reports a failed write (a full disk) as "unexpected pos …", the
+        # OSError being what it was handling: raise that, so the CLI says it in one line
+        if not isinstance(exc.__context__, OSError):
+            raise
+        raise fsio.naming(exc.__context__, path) from None
     for _, old in list_checkpoints(run_dir)[:-max(int(keep), 1)]:
         old.unlink(missing_ok=True)
     return path
