@@ -163,6 +163,9 @@ class OnPolicyAlgorithm:
         phases, self._phase_s = self._phase_s, {"targets_s": 0.0, "critics_s": 0.0}
         return policy_phases(update_s, phases["targets_s"], phases["critics_s"])
 
+    def restart_episodes(self) -> None:
+        """Nothing to cut: each rollout's GAE ends at the rollout (the contract's hook)."""
+
     def finish_update(self, batch: Rollout) -> None:
         """Fold this iteration's raw observations into the normaliser (used from the next one)."""
         self.normalizer.update(torch.as_tensor(batch.flat("obs")))

@@ -19,7 +19,10 @@ registered algorithm against it). The trainer (:mod:`corkit.training`) calls exa
 * ``act(obs, deterministic)``: evaluation actions (``corkit eval``, export checks);
 * ``state_dict()`` / ``load_state_dict(state)``: tensors and numbers only, for checkpoints
   loaded with ``weights_only=True``;
-* ``nets``: every network by name (the trainer checks their parameters after each update).
+* ``nets``: every network by name (the trainer checks their parameters after each update);
+* ``restart_episodes()``: the trainer reset every env (``--resume`` restarts the episodes that
+  were running at the checkpoint), so what the algorithm keeps of running episodes — a
+  replay's newest transitions, episode cost sums — ends there.
 
 ``accepts_demonstrations`` says whether the class has ``set_demonstrations(states, actions,
 weight)`` — the log-likelihood term of SDAC-TRPO, OffTRC and BC-SAC (:class:`Imitating`).
@@ -56,6 +59,8 @@ class Algorithm(Protocol):
     def state_dict(self) -> dict[str, Any]: ...
 
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+    def restart_episodes(self) -> None: ...
 
 
 @runtime_checkable

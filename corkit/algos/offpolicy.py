@@ -127,6 +127,11 @@ class Experience:
         self.credit -= due
         return due
 
+    def restart_episodes(self) -> None:
+        """The envs were reset (a resumed run): the stored episodes end where they stopped."""
+        if self.replay is not None:
+            self.replay.cut_episodes()
+
     def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
         assert self.replay is not None
         return self.replay.sample_transitions(batch_size, generator)

@@ -115,6 +115,9 @@ class OffTRC:
     def take_phase_seconds(self, update_s: float) -> dict[str, float]:
         return self.core.take_phase_seconds()
 
+    def restart_episodes(self) -> None:
+        self.core.restart_episodes()
+
     def state_dict(self) -> dict:
         return self.core.state_dict()
 

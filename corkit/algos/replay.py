@@ -112,6 +112,15 @@ class SegmentReplay:
         self.pos = (self.pos + keep) % self.capacity
         self.size = min(self.size + keep, self.capacity)
 
+    def cut_episodes(self) -> None:
+        """Mark every env's newest transition as an episode end (``dones`` true, ``terminated``
+        unchanged: the episode was interrupted, not finished). After a resume the trainer resets
+        the envs, so the next transition stored starts a new episode; without the mark, λ-traces
+        and TD(λ) targets would run from the interrupted episode into the new one."""
+        if self.size == 0 or self.num_envs is None:
+            return
+        self._data["dones"][:, (self.pos - 1) % self.capacity] = True
+
     # ------------------------------------------------------------------ reading
     def _gather(self, ages: np.ndarray) -> dict[str, torch.Tensor]:
         """Fields at per-env ``ages`` (N, L) → tensors (N, L, …)."""

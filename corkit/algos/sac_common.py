@@ -163,6 +163,10 @@ class EpisodeCosts:
         self.total_len += int(lengths.sum())
         self.total_count += len(sums)
 
+    def restart(self) -> None:
+        """Every env starts a new episode: the running sums are dropped (not counted)."""
+        self.carry_cost, self.carry_len = np.zeros_like(self.carry_cost), np.zeros_like(self.carry_len)
+
     @property
     def mean_length(self) -> float:
         """Mean length of every episode finished so far (inf before the first)."""
@@ -286,6 +290,12 @@ class SACCore:
 
     def sample(self) -> dict[str, torch.Tensor]:
         return self.experience.sample(self.config.batch_size, self.generator)
+
+    def restart_episodes(self) -> None:
+        """After a resume: the replay's newest transitions end their episodes, and the running
+        episodes' cost sums start again (their envs were reset)."""
+        self.experience.restart_episodes()
+        self.episodes.restart()
 
     @torch.no_grad()
     def reward_target(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:

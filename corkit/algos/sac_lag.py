@@ -132,6 +132,9 @@ class SACLag:
     def take_phase_seconds(self, update_s: float) -> dict[str, float]:
         return {}  # many small gradient steps: not timed by phase
 
+    def restart_episodes(self) -> None:
+        self.sac.restart_episodes()
+
     def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         return self.sac.explore(obs)
 

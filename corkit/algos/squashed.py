@@ -271,6 +271,10 @@ class SquashedCore:
         self.normalizer.update(torch.as_tensor(rollout.flat("obs")))  # used from the next update on
         return stats
 
+    def restart_episodes(self) -> None:
+        """After a resume: the replay's newest transitions end their episodes (the seam)."""
+        self.experience.restart_episodes()
+
     def take_phase_seconds(self) -> dict[str, float]:
         """The last update's phases (zeros in warm-up), timed inside ``learn``."""
         phases, self.phase_s = self.phase_s, dict.fromkeys(PHASES, 0.0)

@@ -72,13 +72,19 @@ def flat_grad(y: torch.Tensor, params: Sequence[torch.nn.Parameter], retain_grap
 
 def conjugate_gradient(matvec: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor,
                        iters: int = 10, residual_tol: float = 1e-12) -> torch.Tensor:
-    """Approximate A⁻¹b for a symmetric positive-definite A given only ``v ↦ Av``."""
+    """Approximate A⁻¹b for a symmetric positive-definite A given only ``v ↦ Av``.
+
+    It stops early when the residual has shrunk by ``residual_tol`` relative to ‖b‖², so the
+    result scales with b: a tiny cost gradient still gives its direction H⁻¹b (an absolute
+    tolerance returned exactly 0 for ‖b‖² ≤ 1e-12, and the dual then took the reward step
+    while the cost was over the limit instead of the recovery step −sqrt(2δ/s)·H⁻¹b)."""
     x = torch.zeros_like(b)
     r = b.clone()
     p = b.clone()
     rr = torch.dot(r, r)
+    tol = residual_tol * float(rr)
     for _ in range(iters):
-        if rr <= residual_tol:
+        if rr <= tol:
             break
         Ap = matvec(p)
         pAp = torch.dot(p, Ap)

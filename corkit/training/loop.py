@@ -216,6 +216,7 @@ def _restore(run: _Run, state: dict) -> None:
         run.algo.load_state_dict(state["state"])
     except (KeyError, RuntimeError, ValueError) as exc:
         raise CorkitError(f"checkpoint does not fit the run's networks ({str(exc).splitlines()[0]})") from None
+    run.algo.restart_episodes()  # the collector reset every env: the running episodes end here
     ckpt.restore_rng(state["rng"])
     run.counters.update({k: state["trainer"][k] for k in run.counters})
     ckpt.clean_partial(run.run_dir)

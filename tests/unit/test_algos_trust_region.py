@@ -266,3 +266,25 @@ def test_solve_dual_refuses_non_finite_inputs_in_one_line():
     for bad in ((math.nan, 1.0, 1.0, 0.1), (1.0, math.inf, 1.0, 0.1), (1.0, 1.0, math.nan, -0.1)):
         with pytest.raises(CorkitError, match="non-finite trust-region quantities"):
             tr.solve_dual(*bad, max_kl=0.01)
+
+
+def test_a_tiny_cost_gradient_while_infeasible_takes_the_recovery_step():
+    """CG's tolerance is relative: H⁻¹(εb) = ε·H⁻¹b however small ε, so an infeasible policy
+    with a tiny cost gradient steps down the cost with KL δ instead of taking the reward step."""
+    torch.manual_seed(0)
+    m = torch.randn(6, 6, dtype=torch.float64)
+    H = m @ m.T + 0.5 * torch.eye(6, dtype=torch.float64)
+    g, b = torch.randn(6, dtype=torch.float64), torch.randn(6, dtype=torch.float64)
+    x_b = tr.conjugate_gradient(lambda v: H @ v, b, iters=10)
+    for eps in (1e-4, 1e-8, 1e-12):
+        tiny = tr.conjugate_gradient(lambda v: H @ v, eps * b, iters=10)
+        torch.testing.assert_close(tiny, eps * x_b, rtol=1e-9, atol=0.0)
+    eps, delta, c = 1e-8, 0.01, 0.5  # over the limit by 0.5
+    x_g = tr.conjugate_gradient(lambda v: H @ v, g, iters=10)
+    x_tiny = tr.conjugate_gradient(lambda v: H @ v, eps * b, iters=10)
+    q, r, s = float(g @ x_g), float(g @ x_tiny), float(eps * b @ x_tiny)
+    step, sol = tr.constrained_step(x_g, x_tiny, q, r, s, c, delta)
+    assert sol.case == tr.RECOVERY  # the linearised constraint cannot be met inside the region
+    assert float(0.5 * step @ H @ step) == pytest.approx(delta, rel=1e-6)   # a full-size step …
+    assert float(b @ step) < 0                                               # … down the cost
+    assert tr.conjugate_gradient(lambda v: H @ v, torch.zeros(6, dtype=torch.float64)).abs().max() == 0.0

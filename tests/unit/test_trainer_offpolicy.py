@@ -117,3 +117,23 @@ def test_risk_outside_the_unit_interval_is_refused(tmp_path):
     for risk in (0.0, 1.5):
         with pytest.raises(CorkitError, match=r"--risk .* must lie in \(0, 1\]"):
             train(offpolicy(tmp_path, name=f"r{risk}", risk=risk))
+
+
+@pytest.mark.parametrize("algo", ["sdac", "offtrc"])
+def test_resume_mid_episode_cuts_the_replay_at_the_seam(tmp_path, algo):
+    """A checkpoint in the middle of an episode (30 steps per env per iteration, 50-step toy
+    episodes): --resume resets the envs, so the replay's last stored transition before the
+    resume must end its episode (dones, not terminated), and the next one starts a new episode."""
+    over = {"n_steps": 60, "batch_size": 60, "replay_size": 1000, "warmup_steps": 60}
+    cut = offpolicy(tmp_path, algo=algo, name="cut", steps=240, checkpoint_every=2, algo_overrides=over)
+    with pytest.raises(Interrupt):
+        train(cut, callback=interrupt_after(3))  # checkpoint at iteration 2: 60 steps per env
+    resume(tmp_path / "cut")
+    state = torch.load(ckpt.list_checkpoints(tmp_path / "cut")[-1][1], weights_only=True)["state"]
+    replay = state["replay"]
+    dones, terminated, obs = (replay[f"data.{k}"].numpy() for k in ("dones", "terminated", "obs"))  # age order
+    for env in range(2):
+        assert bool(dones[env, 59]) and not bool(terminated[env, 59])    # the seam: cut, not a terminal
+        assert obs[env, 60, 1] == 0.0                                     # t/T = 0: a new episode
+        assert not dones[env, 50:59].any()                                # the interrupted episode ran on
+        assert bool(dones[env, 49])                                       # the first episode's own end
