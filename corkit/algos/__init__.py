@@ -26,8 +26,17 @@ _ALGORITHMS = {
 
 # Envs stepped together by default (``corkit train --num-envs``): one batched policy call serves
 # them all, so at 4 the rollout runs at 0.8–0.9 of the bare vector env's rate on point-goal1,
-# against 0.4–0.5 at 1 env (docs/scale.md); the paper's off-policy runs used 5.
+# against 0.4–0.5 at 1 env (docs/scale.md). The off-policy family follows its reference (SDAC's
+# and OffTRC's runs collect with 5 envs): its replay is split per env and its batches draw per
+# env, so the env count is part of the algorithm's recipe there.
 DEFAULT_NUM_ENVS = 4
+OFF_POLICY_NUM_ENVS = 5
+OFF_POLICY = ("bc-sac", "offtrc", "sac-lag", "sdac", "wcsac")
+
+
+def default_num_envs(name: str) -> int:
+    """Envs a run of algorithm ``name`` steps together unless told otherwise."""
+    return OFF_POLICY_NUM_ENVS if name in OFF_POLICY else DEFAULT_NUM_ENVS
 
 
 def names() -> list[str]:

@@ -84,14 +84,21 @@ class SACLagConfig:
     tau: float = 0.005                  # polyak: θ̄ ← (1 − τ)θ̄ + τθ
     actor_lr: float = 3e-4
     critic_lr: float = 1e-3
-    alpha_init: float = 1.0
+    # α starts small, as FSRL's SAC-Lag (0.005, lr 3e-4; OmniSafe fixes 1e-5 on PointGoal1): Safety
+    # Gym pays 0.01–0.03 a step, so α = 1 made the entropy bonus dominate — after 20 k steps α was
+    # still 0.22 and the policy near-uniform (entropy 1.325 of ln 4 = 1.386).
+    alpha_init: float = 0.005
     alpha_lr: float = 3e-4
     target_entropy_per_dim: float = -1.0  # target entropy = this × act_dim
     policy_delay: int = 2               # actor/temperature/target steps every k critic steps
     cost_critics: int = 1               # 1, or 2 (a twin, pessimistic max)
     max_grad_norm: float = 0.0          # 0: no clipping
     cost_limit: float = 0.025           # per-step threshold d; episode budget d·T
-    multiplier: str = "log"             # "log" (log-space Adam) or "pid" (FSRL)
+    # "pid" (FSRL's PID Lagrangian, the default) or "log" (log-space Adam). The log-space Adam,
+    # stepped once per finished episode, lagged and overshot: with episode cost 23 (under 25)
+    # λ still rose, and after the cost fell from 60 to 10 it kept rising for ≈ 40 k steps. The PID
+    # form's proportional term answers the first measurement after a change.
+    multiplier: str = "pid"
     multiplier_init: float = 1.0        # log-space multiplier only (the PID one starts at 0)
     multiplier_lr: float = 3e-2         # log-space multiplier only
     pid_kp: float = 0.05

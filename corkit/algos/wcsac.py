@@ -150,7 +150,9 @@ class SoftplusMultiplier:
 @dataclass
 class WCSACConfig:
     n_steps: int = 100                  # env steps (summed over envs) between update calls
-    updates_per_step: float = 1.0       # gradient steps per collected env step
+    # gradient steps per collected env step: the SDAC repository's WCSAC runs 4 processes that
+    # each take 100 updates per 100 local steps with averaged gradients — 0.25 per env step
+    updates_per_step: float = 0.25
     warmup_steps: int = 500
     replay_size: int = 1_000_000
     batch_size: int = 256

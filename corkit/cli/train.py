@@ -29,7 +29,7 @@ def train_command(
     out: Annotated[Optional[str], typer.Option("--out", help="Run directory (default runs/ALGO-ENV-sSEED).")] = None,
     cost_limit: Annotated[Optional[float], typer.Option("--cost-limit", help="Per-step cost threshold d (limit d/(1−γ)); default: the task's.")] = None,
     risk: Annotated[Optional[float], typer.Option("--risk", help="CVaR level α in (0, 1] of trc, sdac, offtrc, wcsac (defaults 0.125, 1.0, 0.25, 1.0).")] = None,
-    num_envs: Annotated[Optional[int], typer.Option("--num-envs", help=f"Envs stepped together (one batched policy call); default {algos.DEFAULT_NUM_ENVS}, 1 for a task one process holds one of.")] = None,
+    num_envs: Annotated[Optional[int], typer.Option("--num-envs", help=f"Envs stepped together (one batched policy call); default {algos.DEFAULT_NUM_ENVS} on-policy, {algos.OFF_POLICY_NUM_ENVS} off-policy (as SDAC's reference), 1 for a task one process holds one of.")] = None,
     cor: Annotated[bool, typer.Option("--cor", help="Shape reward and cost with the constraint reward CoR.")] = False,
     store: Annotated[Optional[str], typer.Option("--store", help="Expert state store for --cor (stores/NAME).")] = None,
     allow_other_task_store: Annotated[bool, typer.Option("--allow-other-task-store", help="Accept a --store built from demonstrations of another task with the same observation size.")] = False,

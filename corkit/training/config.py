@@ -65,10 +65,12 @@ def _max_envs(env_id: str) -> int:
     return envs.spec(env_id).max_envs if env_id in envs.ids() else 0
 
 
-def default_num_envs(env_id: str) -> int:
-    """:data:`corkit.algos.DEFAULT_NUM_ENVS`, or fewer for a task one process holds fewer of."""
+def default_num_envs(env_id: str, algo: str | None = None) -> int:
+    """:func:`corkit.algos.default_num_envs` of the algorithm (4 on-policy, 5 off-policy), or
+    fewer for a task one process holds fewer of."""
+    wanted = algos.default_num_envs(algo) if algo else algos.DEFAULT_NUM_ENVS
     limit = _max_envs(env_id)
-    return min(algos.DEFAULT_NUM_ENVS, limit) if limit else algos.DEFAULT_NUM_ENVS
+    return min(wanted, limit) if limit else wanted
 
 
 @dataclass
@@ -78,7 +80,7 @@ class TrainConfig:
     steps: int
     out: str
     seed: int = 0
-    num_envs: int | None = None       # None → default_num_envs(env_id)
+    num_envs: int | None = None       # None → default_num_envs(env_id, algo)
     cost_limit: float | None = None   # per-step d; None → the task's registered threshold
     risk: float | None = None         # CVaR level α (TRC, SDAC, OffTRC, WCSAC); None → the algorithm default
     checkpoint_every: int = 10        # iterations between checkpoints (and one at the end)
@@ -92,7 +94,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.num_envs is None:
-            self.num_envs = default_num_envs(self.env_id)
+            self.num_envs = default_num_envs(self.env_id, self.algo)
 
     def validate(self) -> None:
         algos.get(self.algo)  # unknown algorithm → one line listing the known ones

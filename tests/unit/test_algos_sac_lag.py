@@ -159,3 +159,35 @@ def test_state_dict_round_trip_then_an_identical_next_update(multiplier):
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
     obs = np.random.default_rng(0).normal(size=(4, 2)).astype(np.float32)
     np.testing.assert_array_equal(a.explore(obs)[0], b.explore(obs)[0])
+
+
+def test_the_reference_defaults_for_safety_gym():
+    """α starts at FSRL's 0.005 (Safety Gym pays 0.01–0.03 a step: α = 1 kept the policy near
+    uniform), the multiplier is the PID form, WCSAC takes 0.25 updates per env step (the SDAC
+    repository's 4 processes × 100 updates per 100 local steps)."""
+    from corkit.algos.sac_lag import SACLagConfig
+    from corkit.algos.wcsac import WCSACConfig
+
+    c = SACLagConfig()
+    assert (c.alpha_init, c.alpha_lr, c.multiplier) == (0.005, 3e-4, "pid")
+    assert (c.pid_kp, c.pid_ki, c.pid_kd) == (0.05, 0.0005, 0.1)
+    assert WCSACConfig().updates_per_step == 0.25
+
+
+def test_the_pid_multiplier_answers_a_falling_cost_at_once_where_log_adam_keeps_rising():
+    """Episode costs 60 for 30 episodes, then 10 (budget 25), one multiplier step per episode
+    as SAC-Lag steps it. The PID λ drops on the first measurement under the budget (to 0: the
+    proportional term outweighs the integral); the log-space Adam λ, with its momentum, was
+    still rising 10 episodes later (the lag the review measured)."""
+    from corkit.algos.lagrange import LagrangeMultiplier
+    from corkit.algos.pid_lagrange import PIDLagrangeMultiplier
+
+    pid, log = PIDLagrangeMultiplier(0.05, 0.0005, 0.1), LagrangeMultiplier(1.0, 3e-2)
+    for cost in [60.0] * 30:
+        pid.update(cost, 25.0)
+        log.update(cost, 25.0)
+    pid_high, log_high = pid.value, log.value
+    pid_after = [pid.update(10.0, 25.0) for _ in range(10)]
+    log_after = [log.update(10.0, 25.0) for _ in range(10)]
+    assert pid_high > 0.5 and pid_after[0] == 0.0 and all(v == 0.0 for v in pid_after)
+    assert log_after[0] > log_high and log_after[9] > log_high  # still above its level at the drop

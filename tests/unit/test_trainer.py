@@ -268,11 +268,16 @@ def test_num_envs_defaults_to_four_or_what_the_task_allows_per_process(tmp_path,
 
     assert algos.DEFAULT_NUM_ENVS == 4
     assert TrainConfig(algo="trc", env_id="toy-cmdp", steps=10, out=str(tmp_path)).num_envs == 4
+    # the off-policy family collects with 5 envs, as SDAC's and OffTRC's reference runs
+    for name in ("sdac", "offtrc", "sac-lag", "bc-sac", "wcsac"):
+        assert TrainConfig(algo=name, env_id="toy-cmdp", steps=10, out=str(tmp_path)).num_envs == 5, name
+    assert set(algos.OFF_POLICY) == {n for n in algos.names() if n not in ("trpo", "trc", "cpo", "ppo-lag")}
     monkeypatch.setitem(registry._REGISTRY, "toy-single", EnvSpec(
         id="toy-single", entry_point=ToyCMDP, obs_dim=2, act_dim=1, cost_threshold=0.25,
         max_episode_steps=50, source="test", family="toy", max_envs=1))
     single = TrainConfig(algo="trc", env_id="toy-single", steps=10, out=str(tmp_path))
     assert single.num_envs == 1
+    assert TrainConfig(algo="sdac", env_id="toy-single", steps=10, out=str(tmp_path)).num_envs == 1
     single.validate()
     with pytest.raises(CorkitError, match="^--num-envs 2: task 'toy-single' allows 1 per process$"):
         TrainConfig(algo="trc", env_id="toy-single", steps=10, out=str(tmp_path), num_envs=2).validate()
