@@ -27,6 +27,9 @@ COLUMNS = (
     "bc_log_likelihood", "warmup", "targets_s", "critics_s", "policy_s",
     # the rollout's phases: the vector env's step, choosing the actions
     "env_s", "act_s",
+    # the trust-region line search: 1 when a fraction of the step was accepted (its fraction is
+    # line_search_beta), 0 when every trial failed and the policy stayed — a wasted update
+    "step_accepted",
 )
 # Columns that measure wall-clock time: they differ between otherwise identical runs.
 TIMING_COLUMNS = ("time_s", "steps_per_s", "collect_s", "update_s", "cor_s", "targets_s", "critics_s", "policy_s",

@@ -282,3 +282,14 @@ def test_num_envs_defaults_to_four_or_what_the_task_allows_per_process(tmp_path,
     with pytest.raises(CorkitError, match="^--num-envs 2: task 'toy-single' allows 1 per process$"):
         TrainConfig(algo="trc", env_id="toy-single", steps=10, out=str(tmp_path), num_envs=2).validate()
     assert registry.spec("metadrive-safe").max_envs == 1
+
+
+def test_line_search_outcome_reaches_metrics(tmp_path):
+    """Each trust-region update logs whether its line search accepted a step and which fraction."""
+    for name in ("trc", "cpo"):
+        r = rows(train(tiny(tmp_path, algo=name, name=name, steps=300)))
+        for x in r:
+            accepted, beta = float(x["step_accepted"]), float(x["line_search_beta"])
+            assert accepted in (0.0, 1.0)
+            assert (0.0 < beta <= 1.0) if accepted else beta == 0.0
+    assert all(x["step_accepted"] == "nan" for x in rows(train(tiny(tmp_path, algo="ppo-lag", name="p"))))
