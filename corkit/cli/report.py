@@ -38,6 +38,11 @@ def report_command(
         return
     for table in report.rich_tables(width=console.width):
         console.print(table)
+    from corkit.reporting import claims as claims_mod
+
+    for t in report.tables:
+        for line in claims_mod.verdicts(t, report.comparisons.get(t.env, [])):
+            console.print(f"What CoR did: {line}", highlight=False, soft_wrap=True)
     for warning in report.warnings:
         console.print(f"[yellow]warning:[/] {warning}", highlight=False)
     console.print(f"wrote {report.markdown_path}" + (f" and {len(report.figures)} figure(s)" if report.figures else ""),

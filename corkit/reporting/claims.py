@@ -167,6 +167,30 @@ def compare(table: Table, warnings: list[str]) -> list[dict[str, Any]]:
 
 
 # ---------------------------------------------------------------------------- rendering
+VERDICT_KEYS = ("total_cv", "reward", "cost")  # what the claim is about: violations at equal reward
+
+
+def verdict(comp: dict[str, Any], labels: dict[str, str], n: tuple[int, int]) -> str:
+    """One line per comparison: each claim metric's Δ % and Δ with its 95 % Welch interval, and
+    whether the interval excludes zero — the quickstart's "what CoR did" line."""
+    parts = []
+    for key in VERDICT_KEYS:
+        m = comp["metrics"].get(key)
+        if m is None or m["diff"] is None:
+            continue
+        ci = m["ci95"]
+        rel = "" if m["rel_pct"] is None else f"{fmt_signed(m['rel_pct'])} %, "
+        sure = "" if ci is None else (" (excludes 0)" if ci[0] > 0 or ci[1] < 0 else " (includes 0)")
+        interval = "" if ci is None else f" [{fmt_num(ci[0])}, {fmt_num(ci[1])}]"
+        parts.append(f"{labels[key]} {rel}Δ {fmt_signed(m['diff'])}{interval}{sure}")
+    return f"{comp['label']} vs {comp['base']} ({n[0]} vs {n[1]} seeds): " + "; ".join(parts)
+
+
+def verdicts(table: Table, comparisons: list[dict[str, Any]]) -> list[str]:
+    labels, seeds = _labels(table), {r.label: r.n for r in table.rows if r.kind == "agent"}
+    return [verdict(c, labels, (seeds.get(c["label"], 0), seeds.get(c["base"], 0))) for c in comparisons]
+
+
 def fmt_ci_cell(cell: dict[str, Any]) -> str:
     """``12.3 [10.1, 14.5]``; the mean alone for one seed; '—' without a value."""
     if cell.get("mean") is None:

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from corkit.errors import CorkitError
-from corkit.fsio import ensure_output_dir, write_result_json, write_result_text
+from corkit.fsio import ensure_output_dir, missing_dirs, remove_empty_dirs, write_result_json, write_result_text
 from corkit.evaluate.experts import evaluate_dataset
 from corkit.reporting import claims as claims_mod
 from corkit.reporting import runs as runs_mod
@@ -111,6 +111,16 @@ def _block_keys(keys: list[str], baseline: list[str]) -> list[str]:
 
 
 def build_report(cfg: ReportConfig) -> Report:
+    """The report of ``cfg.runs`` written into ``cfg.out``; a failure leaves no new empty folder."""
+    created = missing_dirs(cfg.out)
+    try:
+        return _build_report(cfg)
+    except BaseException:
+        remove_empty_dirs(created)
+        raise
+
+
+def _build_report(cfg: ReportConfig) -> Report:
     if not cfg.runs:
         raise CorkitError("give at least one run directory")
     records = [runs_mod.load_run(p) for p in runs_mod.discover(cfg.runs)]
@@ -233,6 +243,8 @@ def render_markdown(tables: list[Table], figures: dict[str, list[tuple[str, Path
             parts += ["", f"### {table.env}: mean [95% CI] over seeds", "",
                       claims_mod.markdown_intervals(table)]
         if comparisons.get(table.env):
+            parts += ["", "What CoR did (Δ with its 95% Welch interval over seeds):", ""]
+            parts += [f"- {line}" for line in claims_mod.verdicts(table, comparisons[table.env])]
             parts += ["", f"### {table.env}: vs base", "",
                       "Δ = cell − base (difference of the means over seeds) with its 95% Welch "
                       "interval; Δ % = Δ / |base|; t, df, p: Welch's test (two-sided).", "",

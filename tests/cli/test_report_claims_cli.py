@@ -35,6 +35,12 @@ def test_claim_table_from_the_command_line(cli, tmp_path):
     assert cost["t"] == pytest.approx(-t) and cost["df"] == pytest.approx(4.0)
     assert cost["p"] == pytest.approx(2 * (0.5 - 3 / 8 * t / math.sqrt(u) * (1 - t * t / (12 * u))), rel=1e-9)
     assert "### toy-cmdp: vs base" in (out / "report.md").read_text()
+    # one line per cell says what CoR did, with the interval of each difference
+    lo, hi = cost["ci95"]
+    assert lo < hi < 0  # −10 with t(0.975, 4)·√(8/3) ≈ 4.53 either side
+    line = next(x for x in res.output.splitlines() if x.startswith("What CoR did: TRC+CoR paper additive"))
+    assert "(3 vs 3 seeds)" in line and "Cost (≤ 12.5) -41.67 %, Δ -10 [" in line and "(excludes 0)" in line
+    assert f"- {line[len('What CoR did: '):]}" in (out / "report.md").read_text()
 
 
 def test_baseline_mistakes_are_one_line(cli, tmp_path):

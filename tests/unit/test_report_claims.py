@@ -235,7 +235,9 @@ def test_vs_base_compares_each_cell_with_its_algorithms_baseline(cells, tmp_path
     reward = comps[4]["metrics"]["reward"]  # 19, 20, 21 vs 20, 21, 22: Δ = −1, t = −1/√(2/3)
     assert reward["t"] == pytest.approx(-1 / math.sqrt(2 / 3)) and reward["rel_pct"] == pytest.approx(-100 / 21)
     md = rep.markdown_path.read_text()
-    assert "### toy-cmdp: vs base" in md and "What CoR did" not in md
+    # the old one-line summary of a CoR pair gives way to one verdict line per comparison, with intervals
+    assert "### toy-cmdp: vs base" in md and "\nWhat CoR did: " not in md
+    assert "- TRC+CoR paper additive λr=0.1 d=0.025 vs TRC d=0.025 (3 vs 3 seeds): " in md
     assert "| Cell | vs | Metric | Cell mean | Base mean | Δ [95% CI] | Δ % | t | df | p |" in md
     line = next(ln for ln in md.splitlines() if ln.startswith("| TRC+CoR paper additive λr=0.1 d=0.025 | TRC d=0.025 |"))
     assert line.split(" | ")[2:] == ["Reward", "20", "21", "-1 [-3.267, 1.267]", "-4.762 %", "-1.22", "4.0", "0.29 |"]
