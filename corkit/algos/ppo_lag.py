@@ -3,15 +3,22 @@
 Per iteration: refit the reward and cost critics (20 full-batch epochs), then up to 20
 full-batch clipped-ratio actor steps (clip 0.2, Adam 3e-5) on the combined advantage
 (Â_R − λ·Â_C)/(1+λ) (both centred, scaled by the std of Â_R), stopping early once the KL from the rollout policy exceeds
-``target_kl``; finally one step of the log-space multiplier λ on J_C − d/(1−γ), where
+``kl_stop_factor``·``target_kl``; finally one step of the log-space multiplier λ on J_C − d/(1−γ), where
 J_C = mean(c)/(1−γ) is the rollout's stationary discounted-cost estimate (the same estimate
 CPO and TRC constrain; the reference uses the mean cost-critic target, which lags the critic).
+
+Two of the reference's choices are options until a learning check decides them (issue 26,
+``pipelines/base-defaults.toml``): the reference stops the actor epochs at KL > 1.5·target
+(``kl_stop_factor = 1.5``; corkit's default 1.0 stops at the target) and standardises the
+combined advantage A_R − λA_C (``advantage_norm = "standardize"``; corkit's default
+``"reward_scale"`` keeps the scale of Â_R and divides by 1 + λ).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from corkit.algos.base import OnPolicyAlgorithm, OnPolicyConfig
@@ -29,9 +36,35 @@ class PPOLagConfig(OnPolicyConfig):
     value_epochs: int = 20
     clip_ratio: float = 0.2
     target_kl: float = 0.01
+    kl_stop_factor: float = 1.0          # stop the actor epochs at KL > factor·target_kl (reference 1.5)
+    advantage_norm: str = "reward_scale"  # or "standardize" (the reference: (A − mean)/std of A_R − λA_C)
     max_grad_norm: float = 1.0
     multiplier_init: float = 1.0
     multiplier_lr: float = 3e-2
+
+    def __post_init__(self) -> None:
+        if self.advantage_norm not in ADVANTAGE_NORMS:
+            raise ValueError(f"unknown advantage_norm '{self.advantage_norm}'; known: {', '.join(ADVANTAGE_NORMS)}")
+        if not self.kl_stop_factor > 0:
+            raise ValueError(f"kl_stop_factor must be > 0 (got {self.kl_stop_factor})")
+
+
+ADVANTAGE_NORMS = ("reward_scale", "standardize")
+
+
+def combine_advantages(adv: np.ndarray, cost_adv: np.ndarray, lam: float, mode: str = "reward_scale") -> np.ndarray:
+    """The actor's advantage from the reward and cost advantages at multiplier λ.
+
+    ``reward_scale``: both centred and divided by the reward advantages' std (one common scale
+    keeps λ's meaning as the price of cost in reward units), the combination divided by 1 + λ,
+    not re-standardised, so its size shrinks where reward and cost pull in opposite directions
+    with equal force instead of always taking a full step. ``standardize`` (the reference's
+    lppo): A_R − λ·A_C, centred and divided by its own std."""
+    if mode == "standardize":
+        raw = adv - lam * cost_adv
+        return (raw - raw.mean()) / (raw.std() + 1e-8)
+    scale = adv.std() + 1e-8
+    return ((adv - adv.mean()) - lam * (cost_adv - cost_adv.mean())) / (scale * (1.0 + lam))
 
 
 class PPOLag(OnPolicyAlgorithm):
@@ -53,19 +86,13 @@ class PPOLag(OnPolicyAlgorithm):
         losses = self.fit_critics(obs, {"value": targets, "cost_value": cost_targets})
 
         lam = self.multiplier.value
-        # Both advantages are centred and divided by the reward advantages' std (one common
-        # scale keeps λ's meaning as the price of cost in reward units); the combination is
-        # divided by 1 + λ, not re-standardised, so its size shrinks where reward and cost
-        # pull in opposite directions with equal force instead of always taking a full step.
-        scale = adv.std() + 1e-8
-        combined = ((adv - adv.mean()) - lam * (cost_adv - cost_adv.mean())) / (scale * (1.0 + lam))
-        combined = torch.as_tensor(combined, dtype=torch.float32)
+        combined = torch.as_tensor(combine_advantages(adv, cost_adv, lam, c.advantage_norm), dtype=torch.float32)
         change = PolicyChange(self.policy, obs, actions)
         opt = self.optimizers["policy"]
         actor_steps = 0
         for _ in range(c.epochs):
             ratio, kl_now = change()
-            if float(kl_now.detach()) > c.target_kl:
+            if float(kl_now.detach()) > c.kl_stop_factor * c.target_kl:
                 break
             clipped = ratio.clamp(1.0 - c.clip_ratio, 1.0 + c.clip_ratio)
             loss = -torch.minimum(ratio * combined, clipped * combined).mean()

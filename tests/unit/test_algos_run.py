@@ -172,3 +172,31 @@ def test_collection_and_update_see_identically_normalised_observations(name):
     assert float(algo.normalizer.count) == count + batch.num_steps  # folded in only afterwards
     x = torch.as_tensor(batch.flat("obs"))
     assert not torch.equal(algo.normalizer(x), collected)  # the next rollout uses the new statistics
+
+
+def test_ppo_lag_advantage_combinations_by_hand():
+    from corkit.algos.ppo_lag import PPOLagConfig, combine_advantages
+
+    adv, cost_adv, lam = np.array([1.0, 3.0, 5.0]), np.array([2.0, 0.0, 1.0]), 0.5
+    # reward_scale: centred, over std(A_R) = √(8/3), over 1 + λ
+    expected = ((adv - 3.0) - lam * (cost_adv - 1.0)) / (np.sqrt(8 / 3) * 1.5)
+    np.testing.assert_allclose(combine_advantages(adv, cost_adv, lam), expected, rtol=1e-7)
+    # standardize (the reference): A_R − λA_C = [0, 3, 4.5] centred over its own std
+    raw = np.array([0.0, 3.0, 4.5])
+    np.testing.assert_allclose(combine_advantages(adv, cost_adv, lam, "standardize"),
+                               (raw - raw.mean()) / raw.std(), rtol=1e-6)
+    c = PPOLagConfig()
+    assert (c.kl_stop_factor, c.advantage_norm) == (1.0, "reward_scale")  # until issue 26's check decides
+    with pytest.raises(ValueError, match="unknown advantage_norm 'z'; known: reward_scale, standardize"):
+        PPOLagConfig(advantage_norm="z")
+
+
+def test_ppo_lag_kl_stop_factor_lets_more_actor_steps_through():
+    torch.manual_seed(0)
+    steps = {}
+    for factor in (1.0, 1.5, 1e6):
+        torch.manual_seed(0)
+        algo = make("ppo-lag", actor_lr=3e-3, target_kl=1e-4, kl_stop_factor=factor)
+        batch, _ = rollout(algo)
+        steps[factor] = algo.update(batch)["actor_steps"]
+    assert steps[1.0] <= steps[1.5] <= steps[1e6] == algo.config.epochs and steps[1.0] < steps[1e6]
