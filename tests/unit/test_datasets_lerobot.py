@@ -1,16 +1,27 @@
-"""Loading corkit versions with lerobot's LeRobotDataset and HF `datasets`.
+"""Loading corkit versions with lerobot's LeRobotDataset, HF `datasets` and `huggingface_hub`.
 
-Neither is a corkit dependency (lerobot 0.4.4 caps torch < 2.11), so these tests run only where
-they are importable; CI skips them. `.ci/lerobot` runs them in a venv of their own (lerobot 0.4.4,
-torch 2.10, datasets 4.x, corkit without its dependencies): 3 passed at issue 19; it is kept out
-of .ci/run because that venv costs a 4.3 GB download (see the script).
+None is a corkit dependency (lerobot 0.4.4 caps torch < 2.11 and pulls CUDA), so these tests are
+skipped where they are not importable — the README's test command skips them. `.ci/run` runs
+them through `.ci/lerobot`, in a second venv built once per machine (lerobot 0.4.4 without its
+dependencies on torch 2.14.1 + torchvision 0.29.1, `.ci/lerobot-requirements.txt`), with
+CORKIT_REQUIRE_LEROBOT=1: there a missing module fails the test instead of skipping it.
 """
+
+import importlib
+import os
 
 import numpy as np
 import pytest
 
 from corkit.benchmarks.datasets import synthetic_episodes
 from corkit.datasets import load, open_catalog
+
+
+def need(module: str):
+    """The module, or a skip where it is absent (a failure in .ci/lerobot's venv)."""
+    if os.environ.get("CORKIT_REQUIRE_LEROBOT"):
+        return importlib.import_module(module)
+    return pytest.importorskip(module)
 
 
 def two_versions(root, obs_dim, act_dim):
@@ -24,8 +35,8 @@ def two_versions(root, obs_dim, act_dim):
 
 @pytest.mark.parametrize("act_dim", [1, 2])
 def test_lerobot_dataset_loads_a_version(tmp_path, act_dim):
-    lerobot = pytest.importorskip("lerobot.datasets.lerobot_dataset")
-    torch = pytest.importorskip("torch")
+    lerobot = need("lerobot.datasets.lerobot_dataset")
+    torch = need("torch")
     ds = two_versions(tmp_path, 3, act_dim)
     lr = lerobot.LeRobotDataset("corkit/d", root=ds.path)
     assert (lr.num_episodes, lr.num_frames, lr.fps) == (5, 60, 50)
@@ -41,8 +52,9 @@ def test_lerobot_dataset_loads_a_version(tmp_path, act_dim):
 
 
 def test_hf_datasets_loads_the_folder(tmp_path):
-    hf = pytest.importorskip("datasets")
+    hf = need("datasets")
     if not hasattr(hf, "load_dataset"):  # ./datasets (the corkit data folder) as a namespace package
+        assert not os.environ.get("CORKIT_REQUIRE_LEROBOT"), "`datasets` is corkit's data folder, not HF's"
         pytest.skip("Hugging Face datasets is not installed")
     ds = two_versions(tmp_path, 3, 2)
     loaded = hf.load_dataset(str(ds.path), split="train", cache_dir=str(tmp_path / "cache"))
@@ -52,7 +64,7 @@ def test_hf_datasets_loads_the_folder(tmp_path):
 
 
 def test_the_version_card_reads_as_a_hub_dataset_card(tmp_path):
-    hub = pytest.importorskip("huggingface_hub")
+    hub = need("huggingface_hub")
     ds = two_versions(tmp_path, 3, 2)
     card = hub.DatasetCard.load(ds.path / "README.md")  # a local file: no network
     assert card.data.license == "mit" and card.data.pretty_name == "d@v2"
