@@ -60,6 +60,6 @@ class BCSAC(SACLag):
         return super().update(rollout)
 
     def imitation_term(self) -> torch.Tensor:
-        states, actions = self.demos.minibatch(self.config.bc_batch_size, self.sac.generator)
-        mean, log_std = self.sac.actor(states)
+        states, actions = self.demos.minibatch(self.config.bc_batch_size, self.core.generator)
+        mean, log_std = self.core.actor(states)
         return self.demos.weight * log_likelihood(mean, log_std, actions)

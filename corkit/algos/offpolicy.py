@@ -3,11 +3,13 @@
 around :class:`corkit.algos.squashed.SquashedCore`) — each piece written once.
 
 **One pattern: components.** Each algorithm is a plain class that *holds* its family's core
-(``self.sac`` / ``self.core``) and writes its own ``update``; nothing inherits from a core.
+(``self.core``) and writes its own ``update``; nothing inherits from a core.
 A base class would have read as well for SDAC and OffTRC alone, but BC-SAC already extends
 SAC-Lag, and a core as base class would make that two levels of inheritance, which this house
 does not allow; holding the core keeps every algorithm one file that says what it adds, and the
-contract methods it forwards (:mod:`corkit.algos.contract`) are a line each.
+contract methods it answers from its core (:mod:`corkit.algos.contract`) are one-line forwards —
+written once in :class:`HoldsCore`, a mixin that is SDAC's, OffTRC's and WCSAC's only base class;
+SAC-Lag writes its own five because BC-SAC extends it (a mixin would make that two levels).
 
 Shared here:
 
@@ -148,3 +150,27 @@ class Experience:
             self.replay.load_state_dict(replay)
         self.env_steps = int(state["env_steps"])
         self.credit, self.gradient_steps = float(state.get("credit", 0.0)), int(state.get("gradient_steps", 0))
+
+
+class HoldsCore:
+    """The contract methods an off-policy algorithm answers from the core it holds
+    (``self.core``: a :class:`~corkit.algos.sac_common.SACCore` or a
+    :class:`~corkit.algos.squashed.SquashedCore`): collection, evaluation, the resume seam and
+    the phase times. Forwards only: what an algorithm adds (its ``update``, its state) it writes."""
+
+    core: Any
+
+    def rollout_policy(self):
+        return self.core.explore
+
+    def explore(self, obs):
+        return self.core.explore(obs)
+
+    def act(self, obs, deterministic: bool = False):
+        return self.core.act(obs, deterministic)
+
+    def restart_episodes(self) -> None:
+        self.core.restart_episodes()
+
+    def take_phase_seconds(self, update_s: float) -> dict[str, float]:
+        return self.core.take_phase_seconds()

@@ -44,7 +44,7 @@ from torch import nn
 from corkit.algos.distributional import retrace_targets, retrace_variance_targets, truncated_ratios
 from corkit.algos.nets import ValueNet, gaussian_kl
 from corkit.algos.buffers import Rollout
-from corkit.algos.offpolicy import require
+from corkit.algos.offpolicy import HoldsCore, require
 from corkit.algos.squashed import SquashedCore, SquashedTrustRegionConfig, gaussian_log_prob, tanh_log_prob
 from corkit.algos.trc import sigma_unit
 
@@ -73,7 +73,7 @@ class OffTRCConfig(SquashedTrustRegionConfig):
                 f"trace_clip must be a finite number > 0 (got {self.trace_clip})")
 
 
-class OffTRC:
+class OffTRC(HoldsCore):  # collection, acting, the seam, phase times: its core's
     name = "offtrc"
     Config = OffTRCConfig
     EXTRAS = {"u": (-1,), "logp": (), "mean": (-1,), "log_std": (-1,)}
@@ -97,26 +97,11 @@ class OffTRC:
             setattr(self, name, self.core.add_net(name, net, c.critic_lr))
 
     # ----------------------------------------------------------------- the contract (corkit.algos.contract)
-    def rollout_policy(self):
-        return self.core.explore
-
-    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        return self.core.explore(obs)
-
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        return self.core.act(obs, deterministic)
-
     def set_demonstrations(self, states: np.ndarray, actions: np.ndarray, weight: float) -> None:
         self.core.set_demonstrations(states, actions, weight)
 
     def update(self, rollout: Rollout) -> dict[str, float]:
         return self.core.update(rollout, self.learn, self.STATS)
-
-    def take_phase_seconds(self, update_s: float) -> dict[str, float]:
-        return self.core.take_phase_seconds()
-
-    def restart_episodes(self) -> None:
-        self.core.restart_episodes()
 
     def state_dict(self) -> dict:
         return self.core.state_dict()

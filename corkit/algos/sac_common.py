@@ -214,7 +214,7 @@ class SACCore:
     targets, the temperature, the experience, the episode costs and the generator.
 
     Not a base class: :class:`~corkit.algos.sac_lag.SACLag` and :class:`~corkit.algos.wcsac.WCSAC`
-    each hold one (``self.sac``), add their cost critic with :meth:`add_critic`, and write
+    each hold one (``self.core``), add their cost critic with :meth:`add_critic`, and write
     their own ``update``. ``config`` is read by field name (``hidden_sizes``, ``activation``,
     ``actor_lr``, ``critic_lr``, ``alpha_init``, ``alpha_lr``, ``target_entropy_per_dim``,
     ``replay_size``, ``warmup_steps``, ``updates_per_step``, ``batch_size``, ``gamma``,
@@ -290,6 +290,9 @@ class SACCore:
 
     def sample(self) -> dict[str, torch.Tensor]:
         return self.experience.sample(self.config.batch_size, self.generator)
+
+    def take_phase_seconds(self) -> dict[str, float]:
+        return {}  # many small gradient steps: not timed by phase
 
     def restart_episodes(self) -> None:
         """After a resume: the replay's newest transitions end their episodes, and the running

@@ -125,38 +125,41 @@ class SACLag:
     def __init__(self, obs_dim: int, act_dim: int, config: SACLagConfig):
         c = config
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), c
-        self.sac = SACCore(obs_dim, act_dim, c)
-        self.cost_q = self.sac.add_critic(
+        self.core = SACCore(obs_dim, act_dim, c)
+        self.cost_q = self.core.add_critic(
             "cost_q", QEnsemble(obs_dim, act_dim, c.hidden_sizes, c.cost_critics, c.activation), c.critic_lr)
-        self.nets = self.sac.nets  # policy, q, q_target, cost_q, cost_q_target
+        self.nets = self.core.nets  # policy, q, q_target, cost_q, cost_q_target
         self.multiplier = (PIDLagrangeMultiplier(c.pid_kp, c.pid_ki, c.pid_kd) if c.multiplier == "pid"
                            else LagrangeMultiplier(c.multiplier_init, c.multiplier_lr))
 
+
     # ----------------------------------------------------------------- the contract (corkit.algos.contract)
+    # Written out, not taken from offpolicy.HoldsCore: BC-SAC extends this class, and a mixin
+    # below it would make that two levels of inheritance.
     def rollout_policy(self):
-        return self.sac.explore
+        return self.core.explore
 
     def take_phase_seconds(self, update_s: float) -> dict[str, float]:
-        return {}  # many small gradient steps: not timed by phase
+        return self.core.take_phase_seconds()
 
     def restart_episodes(self) -> None:
-        self.sac.restart_episodes()
+        self.core.restart_episodes()
 
     def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        return self.sac.explore(obs)
+        return self.core.explore(obs)
 
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        return self.sac.act(obs, deterministic)
+        return self.core.act(obs, deterministic)
 
     # ----------------------------------------------------------------- update
     def update(self, rollout: Rollout) -> dict[str, float]:
-        due = self.sac.ingest(rollout)
+        due = self.core.ingest(rollout)
         stats = dict.fromkeys(("multiplier", "cost_estimate", "alpha", *STEP_KEYS), math.nan)
         stats["gradient_steps"] = float(due)
         stats["warmup"] = float(due == 0)  # the trainer's flag: this update only stored the rollout
-        if self.sac.experience.warming_up:
+        if self.core.experience.warming_up:
             return stats
-        finished = self.sac.episodes.pop()
+        finished = self.core.episodes.pop()
         if finished is not None:
             cost, length = finished
             self.multiplier.update(cost, self.config.cost_limit * length)
@@ -164,11 +167,11 @@ class SACLag:
         lam = self.multiplier.value
         rows = [self.gradient_step(lam) for _ in range(due)]
         stats.update(mean_stats(rows, STEP_KEYS))
-        stats.update(multiplier=lam, alpha=self.sac.temperature.value)
+        stats.update(multiplier=lam, alpha=self.core.temperature.value)
         return stats
 
     def gradient_step(self, lam: float) -> dict[str, float]:
-        sac, c = self.sac, self.config
+        sac, c = self.core, self.config
         b = sac.sample()
         obs, actions = b["obs"], b["actions"]
         y, next_a = sac.reward_target(b)
@@ -193,8 +196,8 @@ class SACLag:
     # ----------------------------------------------------------- persistence
     def state_dict(self) -> dict:
         """Everything a resumed run needs (tensors and numbers only), deep-copied."""
-        return {"sac": self.sac.state_dict(), "multiplier": copy.deepcopy(self.multiplier.state_dict())}
+        return {"sac": self.core.state_dict(), "multiplier": copy.deepcopy(self.multiplier.state_dict())}
 
     def load_state_dict(self, state: dict) -> None:
-        self.sac.load_state_dict(state["sac"])
+        self.core.load_state_dict(state["sac"])
         self.multiplier.load_state_dict(state["multiplier"])

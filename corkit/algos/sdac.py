@@ -43,7 +43,7 @@ from corkit.algos.buffers import Rollout
 from corkit.algos.distributional import (QuantileCritics, distributional_lambda_targets, quantile_loss,
                                          truncated_ratios)
 from corkit.algos.nets import gaussian_kl
-from corkit.algos.offpolicy import require
+from corkit.algos.offpolicy import HoldsCore, require
 from corkit.algos.squashed import SquashedCore, SquashedTrustRegionConfig, tanh_log_prob
 from corkit.algos.trc import sigma_unit
 
@@ -81,7 +81,7 @@ class SDACConfig(SquashedTrustRegionConfig):
                 f"entropy_coef must be a finite number ≥ 0 (got {self.entropy_coef})")
 
 
-class SDAC:
+class SDAC(HoldsCore):  # collection, acting, the seam, phase times: its core's
     name = "sdac"
     Config = SDACConfig
     STATS = ("kl", "entropy", "multiplier", "value_loss", "cost_value_loss", "cost_estimate", "case",
@@ -107,26 +107,11 @@ class SDAC:
         self.cost_critic = self.core.add_net("cost_critic", critics(), c.critic_lr)
 
     # ----------------------------------------------------------------- the contract (corkit.algos.contract)
-    def rollout_policy(self):
-        return self.core.explore
-
-    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        return self.core.explore(obs)
-
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        return self.core.act(obs, deterministic)
-
     def set_demonstrations(self, states: np.ndarray, actions: np.ndarray, weight: float) -> None:
         self.core.set_demonstrations(states, actions, weight)
 
     def update(self, rollout: Rollout) -> dict[str, float]:
         return self.core.update(rollout, self.learn, self.STATS)
-
-    def take_phase_seconds(self, update_s: float) -> dict[str, float]:
-        return self.core.take_phase_seconds()
-
-    def restart_episodes(self) -> None:
-        self.core.restart_episodes()
 
     def state_dict(self) -> dict:
         return self.core.state_dict()

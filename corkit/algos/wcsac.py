@@ -66,7 +66,7 @@ from torch import nn
 
 from corkit.algos.buffers import Rollout
 from corkit.algos.nets import mlp
-from corkit.algos.offpolicy import check_hidden_sizes, require
+from corkit.algos.offpolicy import HoldsCore, check_hidden_sizes, require
 from corkit.algos.sac_common import SACCore, mean_stats, validate_sac_fields
 
 LN2 = math.log(2.0)
@@ -183,7 +183,7 @@ class WCSACConfig:
         require(self.damp_scale >= 0, f"damp_scale must be ≥ 0 (got {self.damp_scale})")
 
 
-class WCSAC:
+class WCSAC(HoldsCore):  # collection, acting, the resume seam: its core's
     accepts_demonstrations = False
     name = "wcsac"
     Config = WCSACConfig
@@ -191,42 +191,27 @@ class WCSAC:
     def __init__(self, obs_dim: int, act_dim: int, config: WCSACConfig):
         c = config
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), c
-        self.sac = SACCore(obs_dim, act_dim, c)
-        self.cost_z = self.sac.add_critic("cost_z", IQNCritic(obs_dim, act_dim, c.hidden_sizes, c.activation),
+        self.core = SACCore(obs_dim, act_dim, c)
+        self.cost_z = self.core.add_critic("cost_z", IQNCritic(obs_dim, act_dim, c.hidden_sizes, c.activation),
                                           c.critic_lr)
-        self.nets = self.sac.nets  # policy, q, q_target, cost_z, cost_z_target
+        self.nets = self.core.nets  # policy, q, q_target, cost_z, cost_z_target
         self.multiplier = SoftplusMultiplier(c.multiplier_lr)
 
-    # ----------------------------------------------------------------- the contract (corkit.algos.contract)
-    def rollout_policy(self):
-        return self.sac.explore
-
-    def take_phase_seconds(self, update_s: float) -> dict[str, float]:
-        return {}  # many small gradient steps: not timed by phase
-
-    def restart_episodes(self) -> None:
-        self.sac.restart_episodes()
-
-    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        return self.sac.explore(obs)
-
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        return self.sac.act(obs, deterministic)
 
     @property
     def limit(self) -> float:
         """d·(1 − γ^T)/(1 − γ), T the mean finished episode length (∞ before the first)."""
         c = self.config
-        horizon = self.sac.episodes.mean_length
+        horizon = self.core.episodes.mean_length
         return c.cost_limit * (1.0 - (0.0 if math.isinf(horizon) else c.gamma**horizon)) / (1.0 - c.gamma)
 
     # ----------------------------------------------------------------- update
     def update(self, rollout: Rollout) -> dict[str, float]:
-        due = self.sac.ingest(rollout)
+        due = self.core.ingest(rollout)
         stats = dict.fromkeys(("multiplier", "alpha", *STEP_KEYS), math.nan)
         stats["gradient_steps"] = float(due)
         stats["warmup"] = float(due == 0)  # the trainer's flag: this update only stored the rollout
-        if self.sac.experience.warming_up:
+        if self.core.experience.warming_up:
             return stats
         limit = self.limit
         multipliers = []
@@ -236,11 +221,11 @@ class WCSAC:
             rows.append(self.gradient_step(limit))
         stats.update(mean_stats(rows, STEP_KEYS))
         stats.update(multiplier=float(np.mean(multipliers)) if multipliers else self.multiplier.value,
-                     alpha=self.sac.temperature.value, cost_limit_q=limit)
+                     alpha=self.core.temperature.value, cost_limit_q=limit)
         return stats
 
     def gradient_step(self, limit: float) -> dict[str, float]:
-        sac, c = self.sac, self.config
+        sac, c = self.core, self.config
         g, n, b = sac.generator, c.num_quantiles, sac.sample()
         obs, actions, size = b["obs"], b["actions"], b["obs"].shape[0]
         y, next_a = sac.reward_target(b)
@@ -273,8 +258,8 @@ class WCSAC:
     # ----------------------------------------------------------- persistence
     def state_dict(self) -> dict:
         """Everything a resumed run needs (tensors and numbers only), deep-copied."""
-        return {"sac": self.sac.state_dict(), "multiplier": self.multiplier.state_dict()}
+        return {"sac": self.core.state_dict(), "multiplier": self.multiplier.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
-        self.sac.load_state_dict(state["sac"])
+        self.core.load_state_dict(state["sac"])
         self.multiplier.load_state_dict(state["multiplier"])

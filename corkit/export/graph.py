@@ -19,7 +19,7 @@ Input ``obs`` (N, obs_dim) float32, output ``action`` (N, act_dim) float32.
 Where the off-policy algorithms keep their policy: SDAC and OffTRC
 (:class:`~corkit.algos.squashed.SquashedTrustRegion`) as ``.policy`` and ``.normalizer``; the
 SAC family (SAC-Lag, BC-SAC, WCSAC) holds its actor in its :class:`~corkit.algos.sac_common.SACCore`
-as ``.sac.actor`` and normalises nothing — :func:`_squashed_parts` is the one adapter for that.
+as ``.core.actor`` and normalises nothing — :func:`_squashed_parts` is the one adapter for that.
 """
 
 from __future__ import annotations
@@ -109,7 +109,7 @@ def _squashed_parts(algo) -> tuple[TanhGaussianPolicy, ObsNormalizer | None]:
         norm = getattr(algo, "normalizer", None)
         return policy, norm if isinstance(norm, ObsNormalizer) else None
     # the adapter: SAC-Lag, BC-SAC and WCSAC keep the actor in SACCore and act on raw observations
-    core = getattr(algo, "sac", None)
+    core = getattr(algo, "core", None)
     actor = getattr(core, "actor", None)
     if isinstance(actor, TanhGaussianPolicy):
         return actor, None

@@ -74,7 +74,7 @@ def test_the_imitation_term_pulls_the_policy_towards_the_demonstrations():
         algo.set_demonstrations(states, actions, weight)
         run(algo, 4)
         with torch.no_grad():
-            gaps[name] = float((torch.tanh(algo.sac.actor(obs)[0]) - 0.8).abs().mean())
+            gaps[name] = float((torch.tanh(algo.core.actor(obs)[0]) - 0.8).abs().mean())
     assert gaps["bc"] < 0.5 * gaps["plain"]
 
 

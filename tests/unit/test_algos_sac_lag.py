@@ -116,7 +116,7 @@ def test_actor_loss_is_the_lagrangian_divided_by_one_plus_lambda():
     torch.manual_seed(0)
     algo = make(warmup_steps=0, policy_delay=1)
     run(algo, 1)
-    sac = algo.sac
+    sac = algo.core
     obs = torch.randn(32, 2)
     lam, alpha = 3.0, sac.temperature.value
     state = sac.generator.get_state()
