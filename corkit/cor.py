@@ -22,8 +22,11 @@ The last line is the same number, evaluated without a transcendental when k is a
 (1/ρ)^k = inf or 0, hence CoR exactly 0 or 1 and never NaN. ``cor_from_deltas`` is the float64
 form, written with log1p and a sigmoid as above.
 
-The batched float32 kernel. Per chunk of rows (sized to stay in cache) with the midpoint
-m = (μ_A + μ_B)/2 and the half-difference h = (μ_A − μ_B)/2::
+The batched float32 kernel — the numpy path (:meth:`CorEvaluator._numpy_chunk`) and the torch
+path (:meth:`CorEvaluator._torch_all`) take the same steps with the same names: per chunk of rows
+``states`` (sized to stay in cache), ``centred`` = the states minus the expansion point, then
+``sq_a`` / ``sq_b`` = Δ_A² / Δ_B², then CoR = 1 / (1 + ((α + Δ_A)/(α + Δ_B))^exponent). With the
+midpoint m = (μ_A + μ_B)/2 and the half-difference h = (μ_A − μ_B)/2::
 
     u = (s − m) · w                              (w: per-dim scale, 1/σ under --normalize standard)
     ||s − μ_A||²_w = ||u||² − 2 u·h_w + ||h_w||²  (and + for B)
@@ -186,13 +189,13 @@ class CorEvaluator:
         p = params
         w = p.scale
         half = 0.5 * (p.mu_reward - p.mu_safe) * (w if w is not None else 1.0)
-        spread = min(p.msd_reward, p.msd_safe)
+        min_msd = min(p.msd_reward, p.msd_safe)
         if method == "auto":
-            method = "midpoint" if 4.0 * float(half @ half) <= MIDPOINT_RATIO * spread else "direct"
+            method = "midpoint" if 4.0 * float(half @ half) <= MIDPOINT_RATIO * min_msd else "direct"
         self.method = method
         self.dim = p.dim
         self.alpha = p.alpha
-        self.k = (p.alpha + 1.0) / 2.0
+        self.exponent = (p.alpha + 1.0) / 2.0  # k of the module docstring
         self.chunk_rows = int(chunk_rows) if chunk_rows else max(256, _CHUNK_BYTES // (4 * self.dim))
         self.threads = int(threads) if threads else default_threads()
         f32 = np.float32
@@ -265,10 +268,10 @@ class CorEvaluator:
     def _numpy_range(self, x: np.ndarray, out: np.ndarray, spans) -> None:
         """Evaluate row spans ``(lo, hi)`` (each split into cache-sized chunks) into ``out``."""
         r = min(self.chunk_rows, x.shape[0])
-        buf = np.empty((r, self.dim), dtype=np.float32)
-        ta = np.empty(r, dtype=np.float32)
-        tb = np.empty(r, dtype=np.float32)
-        tmp = np.empty(r, dtype=np.float32)
+        centred = np.empty((r, self.dim), dtype=np.float32)
+        sq_a = np.empty(r, dtype=np.float32)
+        sq_b = np.empty(r, dtype=np.float32)
+        scratch = np.empty(r, dtype=np.float32)
         # overflow to inf is expected and handled (far states → 0/1; non-finite rows are checked),
         # so the warnings are silenced; errstate is per thread
         with np.errstate(over="ignore", invalid="ignore"):
@@ -276,52 +279,53 @@ class CorEvaluator:
                 for i in range(lo, hi, r):
                     j = min(i + r, hi)
                     m = j - i
-                    self._chunk(x[i:j], buf[:m], ta[:m], tb[:m], tmp[:m], out[i:j], i)
+                    self._numpy_chunk(x[i:j], centred[:m], sq_a[:m], sq_b[:m], scratch[:m], out[i:j], i)
 
-    def _chunk(self, c, b, ta, tb, tmp, out, row0: int) -> None:
+    def _numpy_chunk(self, states, centred, sq_a, sq_b, scratch, out, row0: int) -> None:
+        """CoR of one chunk of ``states`` into ``out``; the other arrays are scratch of its size."""
         if self.method == "midpoint":
-            np.subtract(c, self._mid, out=b)
+            np.subtract(states, self._mid, out=centred)         # u = (s − m)·w
             if self._w is not None:
-                np.multiply(b, self._w, out=b)
-            np.einsum("ij,ij->i", b, b, out=tmp)       # ||u||²
-            np.matmul(b, self._h2, out=tb)              # u·(−2h)
-            np.add(tmp, tb, out=ta)
-            np.subtract(tmp, tb, out=tb)
-            np.add(ta, self._ca, out=ta)
-            np.add(tb, self._cb, out=tb)
-            np.maximum(ta, self._msd_a, out=ta)         # ||s−μ||² ≥ 0 (cancellation guard)
-            np.maximum(tb, self._msd_b, out=tb)
+                np.multiply(centred, self._w, out=centred)
+            np.einsum("ij,ij->i", centred, centred, out=scratch)  # ||u||²
+            np.matmul(centred, self._h2, out=sq_b)                # u·(−2h), for now
+            np.add(scratch, sq_b, out=sq_a)
+            np.subtract(scratch, sq_b, out=sq_b)
+            np.add(sq_a, self._ca, out=sq_a)
+            np.add(sq_b, self._cb, out=sq_b)
+            np.maximum(sq_a, self._msd_a, out=sq_a)               # ||s−μ||² ≥ 0 (cancellation guard)
+            np.maximum(sq_b, self._msd_b, out=sq_b)
         else:
-            for mu, t, msd in ((self._mu_a, ta, self._msd_a), (self._mu_b, tb, self._msd_b)):
-                np.subtract(c, mu, out=b)
+            for mu, sq, msd in ((self._mu_a, sq_a, self._msd_a), (self._mu_b, sq_b, self._msd_b)):
+                np.subtract(states, mu, out=centred)
                 if self._w is not None:
-                    np.multiply(b, self._w, out=b)
-                np.einsum("ij,ij->i", b, b, out=t)
-                np.add(t, msd, out=t)
-        if not (np.isfinite(ta).all() and np.isfinite(tb).all()):
-            out[:] = self._fallback(c, row0)
+                    np.multiply(centred, self._w, out=centred)
+                np.einsum("ij,ij->i", centred, centred, out=sq)
+                np.add(sq, msd, out=sq)
+        if not (np.isfinite(sq_a).all() and np.isfinite(sq_b).all()):
+            out[:] = self._fallback(states, row0)
             return
-        # ta, tb hold Δ_A², Δ_B²; CoR = 1 / (1 + ((α+Δ_A)/(α+Δ_B))^k)
-        np.sqrt(ta, out=ta)
-        np.sqrt(tb, out=tb)
-        np.add(ta, self._alpha32, out=ta)
-        np.add(tb, self._alpha32, out=tb)
-        np.divide(ta, tb, out=ta)
-        if self.k == 2.0:
-            np.square(ta, out=ta)
-        elif self.k != 1.0:
-            np.power(ta, np.float32(self.k), out=ta)
-        np.add(ta, 1.0, out=ta)
-        np.reciprocal(ta, out=out)
+        # sq_a, sq_b hold Δ_A², Δ_B²; from here they hold α + Δ, then their ratio
+        np.sqrt(sq_a, out=sq_a)
+        np.sqrt(sq_b, out=sq_b)
+        np.add(sq_a, self._alpha32, out=sq_a)
+        np.add(sq_b, self._alpha32, out=sq_b)
+        ratio = np.divide(sq_a, sq_b, out=sq_a)
+        if self.exponent == 2.0:
+            np.square(ratio, out=ratio)
+        elif self.exponent != 1.0:
+            np.power(ratio, np.float32(self.exponent), out=ratio)
+        np.add(ratio, 1.0, out=ratio)
+        np.reciprocal(ratio, out=out)
 
-    def _fallback(self, c: np.ndarray, row0: int) -> np.ndarray:
-        finite = np.isfinite(c).all(axis=1)
+    def _fallback(self, states: np.ndarray, row0: int) -> np.ndarray:
+        finite = np.isfinite(states).all(axis=1)
         if not finite.all():
             i = int(np.flatnonzero(~finite)[0])
             raise CorkitError(f"CoR states contain NaN/inf (row {row0 + i}); "
                               f"clean the states before computing CoR")
         with np.errstate(over="ignore"):
-            v = cor_float64(c, self.params)
+            v = cor_float64(states, self.params)
         if not np.isfinite(v).all():
             raise CorkitError(f"CoR states too large to evaluate (rows from {row0}, |s| ~ 1e150)")
         return v.astype(np.float32)
@@ -347,53 +351,53 @@ class CorEvaluator:
         out = torch.empty(n, dtype=torch.float32, device=dev)
         if n == 0:
             return out
-        k = self._torch_consts(dev)
+        consts = self._torch_consts(dev)
         # CPU: cache-sized chunks (torch op overhead makes bigger chunks than numpy pay);
         # accelerators: large chunks only to bound temporary memory.
         r = 4 * self.chunk_rows if dev.type == "cpu" else 1 << 20
         r = min(r, n)
-        buf = torch.empty((r, self.dim), dtype=torch.float32, device=dev)
-        ta = torch.empty(r, dtype=torch.float32, device=dev)
-        tb = torch.empty(r, dtype=torch.float32, device=dev)
-        tmp = torch.empty(r, dtype=torch.float32, device=dev)
+        centred_buf = torch.empty((r, self.dim), dtype=torch.float32, device=dev)
+        sq_a_buf = torch.empty(r, dtype=torch.float32, device=dev)
+        sq_b_buf = torch.empty(r, dtype=torch.float32, device=dev)
+        scratch_buf = torch.empty(r, dtype=torch.float32, device=dev)
         bad = torch.zeros((), dtype=torch.bool, device=dev)
         for i in range(0, n, r):
             j = min(i + r, n)
             m = j - i
-            c, b, a_, b_, t_ = x[i:j], buf[:m], ta[:m], tb[:m], tmp[:m]
+            states, centred, sq_a, sq_b, scratch = x[i:j], centred_buf[:m], sq_a_buf[:m], sq_b_buf[:m], scratch_buf[:m]
             if self.method == "midpoint":
-                torch.sub(c, k["mid"], out=b)
-                if k["w"] is not None:
-                    b.mul_(k["w"])
+                torch.sub(states, consts["mid"], out=centred)
+                if consts["w"] is not None:
+                    centred.mul_(consts["w"])
                 # ||u||² as a squared row norm: torch's norm kernel is several times faster
                 # than vecdot / (b*b).sum on CPU; the extra rounding is one ulp
-                torch.linalg.vector_norm(b, dim=1, out=t_).square_()
-                torch.mv(b, k["h2"], out=b_)
-                torch.add(t_, b_, out=a_)
-                torch.sub(t_, b_, out=b_)
-                a_.add_(float(self._ca)).clamp_(min=float(self._msd_a))
-                b_.add_(float(self._cb)).clamp_(min=float(self._msd_b))
+                torch.linalg.vector_norm(centred, dim=1, out=scratch).square_()
+                torch.mv(centred, consts["h2"], out=sq_b)
+                torch.add(scratch, sq_b, out=sq_a)
+                torch.sub(scratch, sq_b, out=sq_b)
+                sq_a.add_(float(self._ca)).clamp_(min=float(self._msd_a))
+                sq_b.add_(float(self._cb)).clamp_(min=float(self._msd_b))
             else:
-                for mu, t, msd in ((k["mu_a"], a_, self._msd_a), (k["mu_b"], b_, self._msd_b)):
-                    torch.sub(c, mu, out=b)
-                    if k["w"] is not None:
-                        b.mul_(k["w"])
-                    torch.linalg.vector_norm(b, dim=1, out=t).square_().add_(float(msd))
-            chunk_bad = ~(torch.isfinite(a_).all() & torch.isfinite(b_).all())
+                for mu, sq, msd in ((consts["mu_a"], sq_a, self._msd_a), (consts["mu_b"], sq_b, self._msd_b)):
+                    torch.sub(states, mu, out=centred)
+                    if consts["w"] is not None:
+                        centred.mul_(consts["w"])
+                    torch.linalg.vector_norm(centred, dim=1, out=sq).square_().add_(float(msd))
+            chunk_bad = ~(torch.isfinite(sq_a).all() & torch.isfinite(sq_b).all())
             if dev.type == "cpu":
                 if bool(chunk_bad):
-                    out[i:j] = self._torch_fallback(c, i)
+                    out[i:j] = self._torch_fallback(states, i)
                     continue
             else:
                 bad |= chunk_bad
-            a_.sqrt_().add_(float(self._alpha32))
-            b_.sqrt_().add_(float(self._alpha32))
+            sq_a.sqrt_().add_(float(self._alpha32))  # α + Δ_A
+            sq_b.sqrt_().add_(float(self._alpha32))
             o = out[i:j]
-            torch.div(a_, b_, out=o)
-            if self.k == 2.0:
+            torch.div(sq_a, sq_b, out=o)
+            if self.exponent == 2.0:
                 o.square_()
-            elif self.k != 1.0:
-                o.pow_(self.k)
+            elif self.exponent != 1.0:
+                o.pow_(self.exponent)
             o.add_(1.0).reciprocal_()
         if dev.type != "cpu" and bool(bad):  # one device sync per call on accelerators
             for i in range(0, n, r):
@@ -401,11 +405,11 @@ class CorEvaluator:
                 out[i:j] = self._torch_fallback(x[i:j], i)
         return out
 
-    def _torch_fallback(self, c: Any, row0: int) -> Any:
+    def _torch_fallback(self, states: Any, row0: int) -> Any:
         import torch
 
-        v = self._fallback(c.detach().to("cpu", torch.float64).numpy(), row0)
-        return torch.from_numpy(v).to(c.device)
+        v = self._fallback(states.detach().to("cpu", torch.float64).numpy(), row0)
+        return torch.from_numpy(v).to(states.device)
 
 
 def cor(states: Any, mu_reward: Any, msd_reward: float, mu_safe: Any, msd_safe: float,
