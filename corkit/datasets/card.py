@@ -9,7 +9,7 @@ repo_type="dataset")``; corkit itself never uploads).
 The front matter holds what the Hub indexes — ``license`` (MIT, corkit's own: the demonstrations
 are simulator output corkit recorded), ``task_categories`` (robotics, reinforcement-learning),
 ``tags`` (LeRobot, safe-rl, corkit and the task id of a registered task), ``size_categories``
-(from the frame count) and ``pretty_name`` — and the ``configs`` entry that points
+(from the frame count) and ``pretty_name`` (the task) — and the ``configs`` entry that points
 ``datasets.load_dataset(folder)`` at the frames only. The body says which env and experts the
 episodes come from, their returns, costs, violations and success, the corkit version that wrote
 them, and how to load the folder.
@@ -66,34 +66,37 @@ def _actor(row: pd.Series) -> str:
     return "keyboard teleoperation" if row["expert"] == "human" else "–"
 
 
-def render(version_dir: Path, *, name: str, version: int, parent: int | None, corkit_version: str,
-           source: str = "") -> str:
-    """The card of the version being built in ``version_dir`` (its info and episodes written)."""
+def render(version_dir: Path, *, corkit_version: str) -> str:
+    """The card of the version being built in ``version_dir`` (its info and episodes written).
+
+    It is a function of the version's data (and of the corkit version) only — no dataset name,
+    version number or date — so that a version's content hash stays a function of its data:
+    the same episodes under another name, or exported to HDF5 and imported back, hash the same.
+    """
     info = json.loads((Path(version_dir) / fmt.INFO_PATH).read_text())
     episodes = pd.concat([pd.read_parquet(p) for p in sorted(Path(version_dir).glob("meta/episodes/*/*.parquet"))],
                          ignore_index=True)
     env_id = str(info.get("robot_type") or "")
     task_source = _task_source(env_id)
-    ref = f"{name}@v{version}"
     frames, n = int(info["total_frames"]), int(info["total_episodes"])
     feats = info["features"]
     tags = ["LeRobot", "safe-rl", "corkit"] + ([env_id] if task_source is not None else [])
+    title = f"corkit demonstrations on {env_id}" if task_source is not None else "corkit demonstrations"
     lines = ["---", f"license: {LICENSE}", "task_categories:", "- robotics", "- reinforcement-learning",
              "tags:", *[f"- {_yaml_str(t)}" for t in tags], "size_categories:", f"- {size_category(frames)}",
-             f"pretty_name: {_yaml_str(ref)}", "configs:", "- config_name: default",
+             f"pretty_name: {_yaml_str(title)}", "configs:", "- config_name: default",
              "  data_files: data/*/*.parquet", "---", "",
-             f"# {ref}", "",
+             f"# {title}", "",
              "Demonstrations for safe reinforcement learning (a constrained MDP: reward, and a cost "
              "per step with a budget), recorded by corkit — reward-expert and "
              "safe-expert episodes for Safe CoR. LeRobot dataset format v3.0, state-only.", "",
              "| | |", "| --- | --- |",
              f"| env | `{env_id}`" + (f" — {task_source}" if task_source else "") + " |",
-             f"| version | v{version}" + (f" (extends v{parent})" if parent is not None else "") + " |",
              f"| episodes / frames | {n} / {frames} at {info['fps']} fps |",
              f"| observation.state | float32 × {feats['observation.state']['shape'][0]} |",
              f"| action | float32 × {feats['action']['shape'][0]} |",
              "| per frame | next.reward, cost (≥ 0), violation (0/1), next.done |",
-             f"| written by | corkit {corkit_version}" + (f" (`{source}`)" if source else "") + " |",
+             f"| written by | corkit {corkit_version} (which version of which dataset: `meta/corkit.json`) |",
              "", "## Experts", "",
              "| expert | recorded with | episodes | return | cost | violations | success |",
              "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]
@@ -113,11 +116,11 @@ def render(version_dir: Path, *, name: str, version: int, parent: int | None, co
         lines += ["", f"… and {n - MAX_EPISODE_ROWS} more episodes: every one is a row of `meta/episodes/`."]
     lines += ["", "## Loading", "", "```python",
               "from lerobot.datasets.lerobot_dataset import LeRobotDataset",
-              f"ds = LeRobotDataset({_yaml_str(name)}, root=\"path/to/this/folder\")   # lerobot 0.4",
+              "ds = LeRobotDataset(\"REPO_ID\", root=\"path/to/this/folder\")   # lerobot 0.4",
               "from datasets import load_dataset",
               "frames = load_dataset(\"path/to/this/folder\", split=\"train\")   # the frames only",
               "import corkit.datasets as cds",
-              f"ds = cds.load({_yaml_str(ref)})   # in a corkit datasets root: hashes checked",
+              "ds = cds.load(\"NAME@vK\")   # in a corkit datasets root: every file checked",
               "```", "",
               "`meta/corkit.json` holds the sha256 of every file of this folder (this card included); "
               "`corkit datasets validate` re-checks them."]

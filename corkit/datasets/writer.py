@@ -289,8 +289,7 @@ def commit_journal(directory: Path, journal: Path) -> int | None:
     n_episodes, n_frames = base.episodes + len(entries), base.frames + sum(t.num_rows for t, _ in entries)
     _write_meta(tmp, spec, feats, base, rows, new_stats, n_episodes, n_frames)
     # the dataset card is written from the finished metadata and hashed like every other file
-    fmt.write_bytes(tmp / fmt.README_PATH, card.render(tmp, name=directory.name, version=version,
-                    parent=base.version, corkit_version=__version__, source=spec.get("source", "")).encode())
+    fmt.write_bytes(tmp / fmt.README_PATH, card.render(tmp, corkit_version=__version__).encode())
     files = _hash_files(tmp, base.files)
     manifest = {
         "format": "corkit-dataset/1",

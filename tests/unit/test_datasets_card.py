@@ -33,13 +33,13 @@ def test_every_version_has_a_card_the_hub_can_index(tmp_path):
     assert meta == {
         "license": "mit", "task_categories": ["robotics", "reinforcement-learning"],
         "tags": ["LeRobot", "safe-rl", "corkit", "toy-cmdp"], "size_categories": ["n<1K"],
-        "pretty_name": "d@v2", "configs": [{"config_name": "default", "data_files": "data/*/*.parquet"}],
+        "pretty_name": "corkit demonstrations on toy-cmdp", "configs": [{"config_name": "default", "data_files": "data/*/*.parquet"}],
     }
     card = (v2.path / "README.md").read_text()
     assert "| env | `toy-cmdp` — corkit toy CMDP (numpy, no physics) |" in card
-    assert "| version | v2 (extends v1) |" in card and "| episodes / frames | 5 / 60 at 50 fps |" in card
-    assert f"| written by | corkit {__version__} |" in card
-    assert f"| written by | corkit {__version__} (`collect --expert reward`) |" in (v1.path / "README.md").read_text()
+    assert "| episodes / frames | 5 / 60 at 50 fps |" in card
+    assert "| episodes / frames | 3 / 36 at 50 fps |" in (v1.path / "README.md").read_text()
+    assert f"| written by | corkit {__version__} (which version of which dataset: `meta/corkit.json`) |" in card
     # the per-expert line is the episodes' own numbers (mean ± sample std over the version)
     ep = v2.episodes
     safe = ep[ep["expert"] == "safe_expert"]
@@ -54,6 +54,10 @@ def test_every_version_has_a_card_the_hub_can_index(tmp_path):
 
 def test_the_card_is_hashed_like_every_other_file(tmp_path):
     ds = _write(tmp_path, "d", synthetic_episodes(2, 5, 3, 2, env_id="toy-cmdp"))
+    # the card holds the data's numbers, not the name: the same episodes elsewhere hash the same
+    same = _write(tmp_path, "other", synthetic_episodes(2, 5, 3, 2, env_id="toy-cmdp"), source="import x.h5")
+    assert (same.path / "README.md").read_bytes() == (ds.path / "README.md").read_bytes()
+    assert same.content_hash == ds.content_hash
     entry = ds.manifest["files"]["README.md"]
     assert entry["size"] == (ds.path / "README.md").stat().st_size
     assert validate_version(ds.path, ref=ds.ref)["ok"] is True
@@ -70,6 +74,7 @@ def test_a_long_dataset_lists_the_first_episodes_and_a_user_env_is_not_a_tag(tmp
     card = (ds.path / "README.md").read_text()
     meta = _front_matter(card)
     assert meta["tags"] == ["LeRobot", "safe-rl", "corkit"] and meta["size_categories"] == ["n<1K"]
+    assert meta["pretty_name"] == "corkit demonstrations"
     assert "| env | `mypkg.tasks:make_env?horizon=2` |" in card  # described, never imported
     episode_rows = [ln for ln in card.splitlines() if ln.split("|")[1:2] and ln.split("|")[1].strip().isdigit()]
     assert len(episode_rows) == 100 and "… and 3 more episodes: every one is a row of `meta/episodes/`." in card

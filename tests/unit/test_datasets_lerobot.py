@@ -67,7 +67,7 @@ def test_the_version_card_reads_as_a_hub_dataset_card(tmp_path):
     hub = need("huggingface_hub")
     ds = two_versions(tmp_path, 3, 2)
     card = hub.DatasetCard.load(ds.path / "README.md")  # a local file: no network
-    assert card.data.license == "mit" and card.data.pretty_name == "d@v2"
+    assert card.data.license == "mit" and card.data.pretty_name == "corkit demonstrations"
     assert card.data.tags == ["LeRobot", "safe-rl", "corkit"]  # 'bench' is no registered task
     assert card.data.task_categories == ["robotics", "reinforcement-learning"]
     assert card.data.configs == [{"config_name": "default", "data_files": "data/*/*.parquet"}]
