@@ -109,12 +109,21 @@ def test_ppo_lag_multiplier_follows_the_cost():
 
 
 def test_cpo_recovers_when_infeasible():
-    """With a limit no policy meets, CPO takes the recovery step (case 0) down the cost."""
+    """With a limit no policy meets, CPO takes the recovery step (case 0) down the cost. On the
+    toy the cost (x' + 1)/2 grows with the action, so a step down the cost lowers the policy's
+    mean action on the batch's states (normalised as the step saw them: the normaliser folds the
+    batch in only after the step)."""
     torch.manual_seed(0)
     algo = make("cpo", cost_limit=0.0)
     batch, _ = rollout(algo)
+    with torch.no_grad():
+        x = algo.normalizer(torch.as_tensor(batch.flat("obs"))).clone()
+        before = float(algo.policy(x)[0].mean())
     stats = algo.update(batch)
-    assert stats["case"] in (0.0, 1.0) and stats["cost_estimate"] > 0
+    with torch.no_grad():
+        after = float(algo.policy(x)[0].mean())
+    assert stats["case"] in (0.0, 1.0) and stats["cost_estimate"] > 0 and stats["step_accepted"] == 1.0
+    assert after < before
 
 
 class LinearCritic(torch.nn.Module):

@@ -64,6 +64,27 @@ def test_updates_report_the_imitation_term(cor):
     assert stats[-1]["bc_term"] < 0  # w·mean log π of a continuous policy at unlikely actions
 
 
+def test_the_imitation_term_is_w_times_the_mean_log_likelihood_of_the_pairs():
+    """200 pairs < bc_batch_size 256: the term's minibatch is every pair, so it must equal
+    w · mean log π(a|s) of the squashed Gaussian, computed here with torch.distributions at the
+    expert actions clipped to ±(1 − 1e-3) (the imitation module's ε)."""
+    from torch.distributions import Normal, TransformedDistribution
+    from torch.distributions.transforms import TanhTransform
+
+    torch.manual_seed(0)
+    algo = make()
+    states, actions = demos(action=0.3)
+    actions[::7] = 1.0  # some on the box edge
+    algo.set_demonstrations(states, actions, weight=0.5)
+    term = float(algo.imitation_term().detach())
+    with torch.no_grad():
+        mean, log_std = algo.core.actor(torch.as_tensor(states))
+        dist = TransformedDistribution(Normal(mean, log_std.exp()), [TanhTransform()])
+        a = torch.as_tensor(actions).clamp(-1 + 1e-3, 1 - 1e-3)
+        reference = 0.5 * float(dist.log_prob(a).sum(-1).mean())
+    assert term == pytest.approx(reference, rel=1e-5)
+
+
 def test_the_imitation_term_pulls_the_policy_towards_the_demonstrations():
     states, actions = demos(action=0.8)
     obs = torch.as_tensor(states)

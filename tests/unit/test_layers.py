@@ -188,7 +188,21 @@ def test_every_rename_goes_through_fsio():
     assert not offenders, "renames outside corkit.fsio:\n" + "\n".join(offenders)
 
 
-@pytest.mark.parametrize("name", ["corkit.cli.main", "corkit.pipeline", "corkit.evaluate", "corkit.datasets"])
+@pytest.mark.parametrize("name", ["corkit.cli.main", "corkit.pipeline", "corkit.evaluate", "corkit.datasets",
+                                  "corkit.store", "corkit.algos.sdac"])
 def test_layers_hold_for_real_imports(name):
-    """The modules import (no cycle breaks them at import time)."""
-    __import__(name)
+    """Importing a module in a fresh interpreter works (no cycle breaks it at import time) and
+    loads no corkit module of a higher layer than its own: what runs agrees with what the
+    source says."""
+    import json
+    import subprocess
+    import sys
+
+    code = (f"import json, sys, {name}; "
+            "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] == 'corkit')))")
+    loaded = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                       check=True).stdout)
+    assert name in loaded
+    top = RANKS[name.split(".")[1]]
+    above = [m for m in loaded if m != ROOT_MODULE and RANKS[m.split(".")[1]] > top]
+    assert not above, f"importing {name} (rank {top}) loaded higher layers: {above}"

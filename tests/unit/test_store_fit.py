@@ -87,9 +87,11 @@ def test_held_out_diagnostics_match_an_independent_computation(tmp_path):
                                    np.quantile(ref[s], [0.05, 0.25, 0.5, 0.75, 0.95]), rtol=1e-5)
         assert q["mean"] == pytest.approx(ref[s].mean(), rel=1e-5)
     assert sep.auc == pytest.approx(_pairwise_auc(ref["reward"], ref["safe"]), abs=1e-9)
-    pooled = np.quantile(np.r_[ref["reward"], ref["safe"]], [0.05, 0.95])  # equal sizes here?
-    if len(ref["reward"]) == len(ref["safe"]):
-        assert sep.spread == pytest.approx(pooled[1] - pooled[0], abs=1e-5)
+    # each set weighs ½ in the spread: brute force, repeat each set's values by the other's size
+    # (equal total weights) and take the inverted-CDF quantiles of the pool
+    a, b = ref["reward"], ref["safe"]
+    pooled = np.quantile(np.r_[np.repeat(a, len(b)), np.repeat(b, len(a))], [0.05, 0.95], method="inverted_cdf")
+    assert sep.spread == pytest.approx(pooled[1] - pooled[0], abs=1e-5)
     assert sep.shaping_range["reward"] == pytest.approx(0.1 * sep.spread)
     assert sep.shaping_range["cost"] == pytest.approx(0.01 * sep.spread)
     assert rep.mean_distance == pytest.approx(np.linalg.norm(
@@ -116,8 +118,32 @@ def test_held_out_episodes_are_their_own_rows_when_batches_hold_several_episodes
     for s_ in ("reward", "safe"):
         assert rep.holdout["split"][s_]["evaluated_states"] == len(ref[s_])
         np.testing.assert_allclose(rep.separation[0].quantiles[s_]["q50"], np.quantile(ref[s_], 0.5), rtol=1e-5)
-    if rep.holdout["episode_index_rebuilt"]:
-        assert "inconsistent row offsets" in rep.warning
+    assert rep.holdout["episode_index_rebuilt"] is False  # today's store build writes sound offsets
+
+
+def test_broken_episode_offsets_are_rebuilt_from_the_lengths_or_refused():
+    """The repair path of stores built before the offset fix (every episode of a read batch got
+    the batch's first row): the ranges come back from the lengths, in index order."""
+    import pandas as pd
+
+    from corkit.errors import CorkitError
+    from corkit.store.fit import episode_ranges
+
+    class Stub:
+        path = "stores/old"
+
+        def __init__(self, starts, stops, lengths):
+            self.episodes = pd.DataFrame({"set": "reward", "start": starts, "stop": stops, "length": lengths})
+
+        def states(self, set_name):
+            return np.zeros((9, 2), np.float32)
+
+    sound, rebuilt = episode_ranges(Stub([0, 4], [4, 9], [4, 5]), "reward")
+    assert sound.tolist() == [[0, 4], [4, 9]] and rebuilt is False
+    ranges, rebuilt = episode_ranges(Stub([0, 0, 0], [2, 3, 4], [2, 3, 4]), "reward")
+    assert ranges.tolist() == [[0, 2], [2, 5], [5, 9]] and rebuilt is True
+    with pytest.raises(CorkitError, match="the reward episode index does not cover the set's 9 states"):
+        episode_ranges(Stub([0, 0], [2, 3], [2, 3]), "reward")
 
 
 def test_a_different_seed_holds_out_different_episodes(tmp_path):
