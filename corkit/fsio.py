@@ -207,6 +207,30 @@ def ensure_output_dir(path: str | os.PathLike, option: str) -> Path:
     return path
 
 
+def missing_dirs(path: str | os.PathLike) -> list[Path]:
+    """The folders that creating ``path`` (a folder) would create, innermost first."""
+    missing, path = [], Path(path)
+    while not path.exists() and path != path.parent:
+        missing.append(path)
+        path = path.parent
+    return missing
+
+
+def remove_created_dirs(dirs: list[Path]) -> None:
+    """Undo a failed command's output folder: ``dirs`` from :func:`missing_dirs`, taken before
+    it was created. The innermost was made for this output, so it goes with what was written
+    into it; the folders above go while they are empty."""
+    import shutil
+
+    if dirs:
+        shutil.rmtree(dirs[0], ignore_errors=True)
+    for d in dirs[1:]:
+        try:
+            d.rmdir()
+        except OSError:
+            return
+
+
 def write_result_text(path: str | os.PathLike, text: str) -> None:
     """:func:`write_text` for a result file: creates its folder, one-line errors."""
     path = Path(path)

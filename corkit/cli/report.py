@@ -45,5 +45,7 @@ def report_command(
             console.print(f"What CoR did: {line}", highlight=False, soft_wrap=True)
     for warning in report.warnings:
         console.print(f"[yellow]warning:[/] {warning}", highlight=False)
+    for line in report.payload.get("scope", []):  # what these runs can and cannot show
+        console.print(line, style="dim", highlight=False, soft_wrap=True)
     console.print(f"wrote {report.markdown_path}" + (f" and {len(report.figures)} figure(s)" if report.figures else ""),
                   style="dim")

@@ -69,6 +69,16 @@ def slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "env"
 
 
+def spread_caption(seeds: Sequence[int]) -> str:
+    """What the figure's lines and bands are, given each group's number of seeds: a single
+    seed has no spread, and a title promising one would mislead."""
+    if max(seeds, default=1) <= 1:
+        return "one seed per line (n = 1), no spread to show"
+    if min(seeds) <= 1:
+        return "mean ± std over seeds (no band where n = 1)"
+    return "mean ± std over seeds"
+
+
 def learning_curves(groups: Sequence[tuple[str, Sequence[RunRecord]]], env: str,
                     cost_threshold: float | None, out_dir: Path, name: str | None = None,
                     title: str | None = None, highlight: Collection[str] = ()) -> list[Path]:
@@ -111,7 +121,7 @@ def learning_curves(groups: Sequence[tuple[str, Sequence[RunRecord]]], env: str,
     handles, labels = list(legend.values()), list(legend)
     if handles:
         fig.legend(handles, labels, loc="outside lower center", ncols=min(3, len(handles)), frameon=False)
-    fig.suptitle(f"{title or env}: mean ± std over seeds")
+    fig.suptitle(f"{title or env}: {spread_caption([len(runs) for _, runs in groups])}")
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = out_dir / f"learning_curves_{slug(name or env)}"
     paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]

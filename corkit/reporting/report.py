@@ -23,9 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from corkit.errors import CorkitError
-from corkit.fsio import ensure_output_dir, missing_dirs, remove_empty_dirs, write_result_json, write_result_text
+from corkit.fsio import ensure_output_dir, missing_dirs, remove_created_dirs, write_result_json, write_result_text
 from corkit.evaluate.experts import evaluate_dataset
 from corkit.reporting import claims as claims_mod
+from corkit.reporting import scope as scope_mod
 from corkit.reporting import runs as runs_mod
 from corkit.reporting import tables as tables_mod
 from corkit.reporting.runs import FINAL_WINDOW, RunRecord
@@ -111,12 +112,13 @@ def _block_keys(keys: list[str], baseline: list[str]) -> list[str]:
 
 
 def build_report(cfg: ReportConfig) -> Report:
-    """The report of ``cfg.runs`` written into ``cfg.out``; a failure leaves no new empty folder."""
+    """The report of ``cfg.runs`` written into ``cfg.out``; a failure removes the folder it
+    created for it (an existing one keeps its earlier files)."""
     created = missing_dirs(cfg.out)
     try:
         return _build_report(cfg)
     except BaseException:
-        remove_empty_dirs(created)
+        remove_created_dirs(created)
         raise
 
 
@@ -186,9 +188,10 @@ def _build_report(cfg: ReportConfig) -> Report:
         "figures": [p.name for p in figures],
         "warnings": warnings,
     }
+    payload["scope"] = scope_mod.scope_lines(tables, records)  # what these runs can show, in the report
     md_path = out / "report.md"
     write_result_text(md_path, render_markdown(tables, env_figures, thresholds, warnings, cfg,
-                                               comparisons, shared))
+                                               comparisons, shared) + scope_mod.markdown(payload["scope"]))
     write_result_json(out / "report.json", payload)
     return Report(tables, figures, warnings, md_path, payload, comparisons)
 
