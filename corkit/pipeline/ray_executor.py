@@ -20,6 +20,14 @@ Failure and interruption:
 * a killed driver leaves its running stages marked ``started``; running the pipeline again
   resumes them.
 
+Order: the driver keeps at most as many cells in flight as the cluster has room for (CPUs ÷
+``--cpus-per-cell`` at the start) and fills a free slot with the next ready stage in
+:func:`submission_order` — every ready stage that is not a ``train`` first (evaluations,
+collections, fits, reports: minutes at most), then trains in file order. Ray itself runs
+queued tasks first come, first served, so submitting every ready stage at once left a cell's
+evaluation behind every training queued before it finished: in a long sweep no run was
+evaluated (and published) until all had trained.
+
 Workers need the same corkit installation and see the same files at the same paths (one
 machine, or a shared file system on a cluster); each task runs in the driver's working
 directory with the driver's ``CORKIT_*`` environment variables. What a stage prints (progress,
@@ -180,10 +188,13 @@ class RayExecutor:
         waiting = list(pipe.order)
         running: dict[Any, Job] = {}
         blocked: set[str] = set()
+        slots = max(1, int(total // self.cpus)) if total else None  # None: no bound known
 
         try:
             while waiting or running:
-                for name in list(waiting):
+                for name in submission_order(waiting, pipe):
+                    if slots is not None and len(running) >= slots:
+                        break
                     needs = pipe.stages[name].needs
                     if any(n in blocked or n in execution.failed for n in needs):
                         waiting.remove(name)
@@ -240,3 +251,8 @@ class RayExecutor:
         if self.ray is not None and self.started_here:
             with contextlib.suppress(Exception):
                 self.ray.shutdown()
+
+
+def submission_order(waiting: list[str], pipe) -> list[str]:
+    """``waiting`` with every stage whose command is not ``train`` first, each group in run order."""
+    return sorted(waiting, key=lambda name: pipe.stages[name].command == "train")

@@ -318,3 +318,16 @@ def _safe_open_files(proc):
         return proc.open_files()
     except Exception:
         return []
+
+
+def test_short_stages_are_submitted_before_trainings():
+    """Ray runs queued tasks first come, first served: the driver hands it evaluations (and every
+    other short stage) before trainings, so a finished cell is evaluated at once."""
+    from corkit.pipeline.ray_executor import submission_order
+    from corkit.pipeline.stage import Pipeline, Stage
+
+    stages = {n: Stage(n, c, {}) for n, c in (("a", "train"), ("b", "train"), ("eval-a", "eval"),
+                                               ("fit", "fit"), ("c", "train"), ("report", "report"))}
+    pipe = Pipeline("p", Path("p.toml"), Path("out"), stages, list(stages))
+    assert submission_order(list(stages), pipe) == ["eval-a", "fit", "report", "a", "b", "c"]
+    assert submission_order(["c", "a"], pipe) == ["c", "a"]  # trains keep their order
