@@ -50,9 +50,9 @@ def test_evaluation_dataset_and_training_count_the_same_cv(tmp_path):
                                controller="cautious"))
     assert list(load(ds.ref, tmp_path).episodes.violations) == [41, 41]
 
-    class Zero:
-        def act(self, obs):
-            return np.zeros((len(obs), 1), np.float32)
+    class Zero:  # the collection side of the algorithm contract
+        def rollout_policy(self):
+            return lambda obs: (np.zeros((len(obs), 1), np.float32), None)
 
     collector = Collector("toy-crash", num_envs=2, seed=0)
     buffer = RolloutBuffer(10, 2, 2, 1)
