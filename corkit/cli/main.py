@@ -27,17 +27,42 @@ def _print_error(message: str) -> None:
     err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
 
+# Typer's own parse errors (a value out of range, not a number, an unknown option): found
+# through BadParameter because Typer ships its own click (typer._click) while older Typers use
+# click itself; both name the base class UsageError.
+_UsageError = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
+
+
+def _usage_exit(exc) -> None:
+    """A parse error as the one line every other check prints, with where to look; exit 2."""
+    if type(exc).__name__ == "NoArgsIsHelpError":  # `corkit store` alone: its help, as Typer shows it
+        raise exc
+    message = " ".join(exc.format_message().split()).rstrip(".")
+    ctx = getattr(exc, "ctx", None)
+    _print_error(f"{message} (see `{ctx.command_path} --help`)" if ctx is not None else message)
+    raise typer.Exit(CorkitError.exit_code) from None
+
+
 class CorkitGroup(TyperGroup):
     """Turns a :class:`CorkitError` raised anywhere below — or an OSError of a full disk or an
-    unwritable place — into one red line and exit code 2. Flags show no ``<bool>`` type."""
+    unwritable place, or Typer's own range and type errors — into one red line and exit code
+    2. Flags show no ``<bool>`` type."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         _hide_flag_types(self)
 
+    def make_context(self, *args, **kwargs):
+        try:  # the root's own options (`corkit --nope`)
+            return super().make_context(*args, **kwargs)
+        except _UsageError as exc:
+            _usage_exit(exc)
+
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
+        except _UsageError as exc:  # a sub-command's options, or no such command
+            _usage_exit(exc)
         except CorkitError as exc:
             _print_error(str(exc))
             raise typer.Exit(exc.exit_code) from None

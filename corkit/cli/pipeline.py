@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import shlex
 from pathlib import Path
 from typing import Annotated, List, Optional
@@ -18,8 +19,17 @@ app = typer.Typer(help="Run a whole experiment from a pipeline file, cached by s
 _STYLE = {"pending": "dim", "cached": "cyan", "running": "yellow", "done": "green", "failed": "bold red",
           "skipped": "dim"}
 
+
+
+def _check_scale(value: float) -> float:
+    # nan and inf pass Typer's float parsing; a budget times either is no number of steps
+    if not math.isfinite(value) or value <= 0:
+        raise CorkitError(f"--scale must be a positive finite number (e.g. 0.05), got {value}")
+    return value
+
+
 FileArg = Annotated[Path, typer.Argument(help="Pipeline file (TOML), e.g. pipelines/quickstart.toml.")]
-ScaleOpt = Annotated[float, typer.Option("--scale", help="Multiply the budgets the file lists under \\[pipeline] scale.")]
+ScaleOpt = Annotated[float, typer.Option("--scale", callback=_check_scale, help="Multiply the budgets the file lists under \\[pipeline] scale.")]
 SetOpt = Annotated[Optional[List[str]], typer.Option("--set", help="Override an option: STAGE.OPTION=VALUE (repeatable).")]
 VarOpt = Annotated[Optional[List[str]], typer.Option("--var", help="Override a \\[vars] entry: NAME=VALUE (repeatable).")]
 TargetOpt = Annotated[Optional[List[str]], typer.Option("--target", help="Only this stage (a matrix stage: all its cells) and the stages it needs (repeatable).")]
