@@ -85,3 +85,6 @@ def collect_command(
         print_json(summary)
         return
     console.print(table(f"collected {ds.ref}", ["metric", "value"], list(summary.items())))
+    from corkit.reporting.format import COST_VS_CV
+
+    console.print(COST_VS_CV.replace("CV =", "violations =", 1), style="dim", highlight=False)

@@ -77,8 +77,10 @@ def show(
     rows = [(_short(k), s["episodes"], s["frames"], _mean_std(s["return_mean"], s["return_std"]),
              _mean_std(s["cost_mean"], s["cost_std"]), s["violations_mean"], s["success_rate"])
             for k, s in info["experts"].items()]
-    console.print(table("per expert kind (mean ± sample std over episodes; CV = violating steps "
-                        "per episode)", cols, rows))
+    console.print(table("per expert kind (mean ± sample std over episodes)", cols, rows))
+    from corkit.reporting.format import COST_VS_CV
+
+    console.print(COST_VS_CV, style="dim", highlight=False)
 
 
 def _mean_std(mean: float, std: float | None) -> str:

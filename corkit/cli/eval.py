@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from corkit.cli.common import console, print_json, progress
+from corkit.cli.common import console, err_console, print_json, progress
 from corkit.evaluate import EvalConfig, run_eval
 
 
@@ -24,6 +25,27 @@ def _print_table(title: str, subjects: dict, cost_limit: float | None) -> None:
     for r in rows:
         t.add_row(*r)
     console.print(t)
+
+
+class _PipedProgress:
+    """Piped output has no bar: a long evaluation prints a progress line now and then instead
+    (the first after a few seconds, so a short one, or an error, prints nothing extra)."""
+
+    FIRST_S, EVERY_S = 5.0, 30.0
+
+    def start(self, total: int, env_id: str) -> None:
+        self.total, self.env_id, self.done = total, env_id, 0
+        self.t0 = time.monotonic()
+        self.next = self.t0 + self.FIRST_S
+
+    def advance(self, k: int) -> None:
+        self.done += k
+        now = time.monotonic()
+        if now >= self.next:
+            self.next = now + self.EVERY_S
+            err_console.print(f"eval {self.env_id}: {self.done:,} of at most {self.total:,} env steps "
+                              f"({self.done / max(self.total, 1):.0%}) in {now - self.t0:.0f} s",
+                              style="dim", highlight=False, soft_wrap=True)
 
 
 def eval_command(
@@ -55,15 +77,23 @@ def eval_command(
     bar.disable = not console.is_interactive  # piped, it would show nothing but a blank line
     with bar:
         task = None
+        piped = _PipedProgress() if bar.disable else None
 
         def on_start(total: int, env_id: str) -> None:
             nonlocal task
             task = bar.add_task(f"eval {env_id}", total=total, status="")
+            if piped is not None:
+                piped.start(total, env_id)
+
+        def on_step(k: int) -> None:
+            bar.advance(task, k)
+            if piped is not None:
+                piped.advance(k)
 
         def on_episode(ep) -> None:
             bar.update(task, status=f"ep {ep.episode}: R {ep.reward:.2f} C {ep.cost:.1f} CV {ep.violations}")
 
-        outcome = run_eval(cfg, on_start=on_start, on_step=lambda k: bar.advance(task, k),
+        outcome = run_eval(cfg, on_start=on_start, on_step=on_step,
                            on_episode=on_episode)
     payload = outcome.payload
     if to_stdout:
@@ -82,5 +112,8 @@ def eval_command(
                      f"{payload['episode_length']} steps, {mode}, seed {payload['seed']})",
                      {name: payload}, limit)
         console.print(f"{payload['steps_per_s']:,.0f} env steps/s on {payload['num_envs']} envs", style="dim")
+    from corkit.reporting.format import COST_VS_CV
+
+    console.print(COST_VS_CV, style="dim", highlight=False)
     for path in outcome.written:
         console.print(f"wrote {path}", style="dim")

@@ -41,6 +41,11 @@ class EvalOutcome:
     result: EvalResult | None = None  # None for a dataset
 
 
+# A bound on --episodes: a typo of a few zeros would otherwise roll out for days, with
+# nothing to say why (the paper's tables use 100 episodes).
+MAX_EPISODES = 100_000
+
+
 def run_eval(cfg: EvalConfig, on_start: Callable[[int, str], None] | None = None,
              on_step: Callable[[int], None] | None = None,
              on_episode: Callable[[EpisodeMetrics], None] | None = None) -> EvalOutcome:
@@ -60,6 +65,9 @@ def run_eval(cfg: EvalConfig, on_start: Callable[[int, str], None] | None = None
 
     if int(cfg.episodes) < 1:
         raise CorkitError(f"--episodes must be at least 1 (got {cfg.episodes})")
+    if int(cfg.episodes) > MAX_EPISODES:
+        raise CorkitError(f"--episodes {int(cfg.episodes):,} is more than the {MAX_EPISODES:,} corkit runs "
+                          f"(already hours of rollouts on a 1000-step task); the paper's tables use 100")
     source, run_dir = resolve_policy_source(cfg.run, cfg.checkpoint)
     policy = policy_mod.load_policy(source)  # through the module: tests replace it
     env_id = cfg.env or policy.env_id

@@ -17,6 +17,13 @@ EVAL_METRIC_LABELS = {
 }
 
 
+# Printed under every table that shows both: a safe expert's "cost 31.7, CV 0" reads as a
+# contradiction until one knows that the two count different things.
+COST_VS_CV = ("cost = the task's per-step cost summed over an episode (on the navigation tasks a smooth "
+              "hazard proximity: it rises near a hazard, so it is above 0 without entering one); "
+              "CV = steps with a constraint violation (a yes/no event, e.g. inside a hazard) per episode")
+
+
 def fmt_num(value: float | int | None) -> str:
     """Four significant digits; thousands separated; '—' for a missing value."""
     if value is None or (isinstance(value, float) and math.isnan(value)):

@@ -223,7 +223,11 @@ def open_store(path: str | Path, *, verify: bool = False, with_stats: bool = Tru
         else:
             found = layout.fingerprint_file(fpath)
             if found != entry["fingerprint"]:
-                _check_hash(root, name, entry["fingerprint"], found)
+                # the sampled fingerprint caught the damage; name it by the file's sha256, the
+                # hash `store show` and `fit` (which verify in full) print for the same file
+                _check_hash(root, name, entry["sha256"], layout.sha256_file(fpath))
+                raise CorkitError(f"store {root}: {name} matches its manifest sha256 but not its sampled "
+                                  f"fingerprint (manifest edited?); rebuild the store with `corkit store build`")
     dim, act_dim = int(manifest["obs_dim"]), int(manifest["act_dim"])
     matrices = {}
     for set_name in layout.SETS:
