@@ -21,8 +21,8 @@ Failure and interruption:
   resumes them.
 
 Order: the driver keeps at most as many cells in flight as the cluster has room for (CPUs ÷
-``--cpus-per-cell`` at the start) and fills a free slot with the next ready stage in
-:func:`submission_order` — every ready stage that is not a ``train`` first (evaluations,
+``--cpus-per-cell`` at the start) and fills a free slot with the next prepared stage in
+:func:`submission_order` — every stage that is not a ``train`` first (evaluations,
 collections, fits, reports: minutes at most), then trains in file order. Ray itself runs
 queued tasks first come, first served, so submitting every ready stage at once left a cell's
 evaluation behind every training queued before it finished: in a long sweep no run was
@@ -189,12 +189,12 @@ class RayExecutor:
         running: dict[Any, Job] = {}
         blocked: set[str] = set()
         slots = max(1, int(total // self.cpus)) if total else None  # None: no bound known
+        queued: list[Job] = []  # prepared (recorded as started), waiting for a free slot
 
         try:
-            while waiting or running:
-                for name in submission_order(waiting, pipe):
-                    if slots is not None and len(running) >= slots:
-                        break
+            while waiting or running or queued:
+                busy = {j.name for j in running.values()} | {j.name for j in queued}
+                for name in list(waiting):
                     needs = pipe.stages[name].needs
                     if any(n in blocked or n in execution.failed for n in needs):
                         waiting.remove(name)
@@ -204,12 +204,17 @@ class RayExecutor:
                         res.status, res.message = "skipped", f"not run: upstream '{up}' failed"
                         execution.notify()
                         continue
-                    if any(n in waiting or n in {j.name for j in running.values()} for n in needs):
+                    if any(n in waiting or n in busy for n in needs):
                         continue
                     waiting.remove(name)
                     job = execution.prepare(name)
                     if job is not None:
-                        running[remote.remote(factory, job, cwd, env)] = job
+                        queued.append(job)
+                        busy.add(name)
+                queued = submission_order(queued)
+                while queued and (slots is None or len(running) < slots):
+                    job = queued.pop(0)
+                    running[remote.remote(factory, job, cwd, env)] = job
                 if not running:
                     continue
                 ready, _ = ray.wait(list(running), num_returns=1, timeout=self.poll_s)
@@ -253,6 +258,6 @@ class RayExecutor:
                 self.ray.shutdown()
 
 
-def submission_order(waiting: list[str], pipe) -> list[str]:
-    """``waiting`` with every stage whose command is not ``train`` first, each group in run order."""
-    return sorted(waiting, key=lambda name: pipe.stages[name].command == "train")
+def submission_order(jobs: list[Job]) -> list[Job]:
+    """``jobs`` with every stage whose command is not ``train`` first, each group in its order."""
+    return sorted(jobs, key=lambda job: job.stage.command == "train")

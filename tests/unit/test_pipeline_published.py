@@ -186,3 +186,103 @@ def test_an_unreadable_record_is_one_line(sweep, tmp_path):
     with pytest.raises(CorkitError, match="pipeline key 'results' must be a string"):
         sweep.write_text(sweep.read_text().replace(f'results = "{tmp_path / "results"}"', "results = 3"))
         pl.load(sweep, commands=_table())
+
+
+# ------------------------------------------------------------- the Ray executor's order, on a fake Ray
+def fake_table() -> pl.CommandTable:
+    """The command table a worker rebuilds (module level: it travels by name)."""
+    return pl.CommandTable(_app(), _table().artefacts, factory=fake_table)
+
+
+class FakeRay:
+    """Just enough of Ray for RayExecutor.drive: tasks run when waited for, oldest first (Ray's
+    FIFO queue on a cluster with ``cpus`` CPUs); records what was in flight."""
+
+    class exceptions:
+        class RayTaskError(Exception):
+            pass
+
+        class WorkerCrashedError(Exception):
+            pass
+
+        class TaskCancelledError(Exception):
+            pass
+
+        class RayError(Exception):
+            pass
+
+    def __init__(self, cpus: int):
+        self.cpus, self.submitted, self.results, self.max_in_flight, self.live = cpus, [], {}, 0, []
+
+    def cluster_resources(self):
+        return {"CPU": float(self.cpus)}
+
+    def remote(self, fn):
+        ray = self
+
+        class Remote:
+            def options(self, **kw):
+                return self
+
+            def remote(self, *args):
+                ref = object()
+                ray.live.append((ref, args))
+                ray.submitted.append(args[1].name)
+                ray.max_in_flight = max(ray.max_in_flight, len(ray.live))
+                return ref
+
+        return Remote()
+
+    def wait(self, refs, num_returns=1, timeout=None):
+        from corkit.pipeline.ray_executor import run_cell
+
+        ref, args = self.live.pop(0)
+        self.results[ref] = run_cell(*args)
+        return [ref], []
+
+    def get(self, ref):
+        return self.results.pop(ref)
+
+    def cancel(self, ref, force=False):
+        pass
+
+
+FOUR_CELLS = """
+[pipeline]
+name = "four"
+root = "{root}"
+
+[stages.cell]
+command = "train"
+matrix = {{ seed = [0, 1, 2, 3] }}
+out = "${{root}}/runs/cell-s${{seed}}"
+
+[stages.eval-cell]
+command = "eval"
+matrix = {{ seed = [0, 1, 2, 3] }}
+run = "@cell"
+
+[stages.report]
+command = "report"
+args = ["@cell"]
+needs = ["eval-cell"]
+"""
+
+
+def test_the_ray_driver_keeps_the_cluster_full_and_evaluates_finished_cells_first(tmp_path, monkeypatch):
+    """Four trainings on two CPUs: the driver keeps two cells in Ray at a time, and each
+    finished cell's evaluation goes ahead of the trainings still to start (before, all four
+    trainings were queued at once and every evaluation waited behind them)."""
+    from corkit.pipeline.ray_executor import RayExecutor
+
+    monkeypatch.chdir(tmp_path)
+    CALLS.clear()
+    f = tmp_path / "four.toml"
+    f.write_text(FOUR_CELLS.format(root=tmp_path / "out"))
+    pipe = pl.load(f, commands=fake_table())
+    executor = RayExecutor(cpus_per_cell=1.0, poll_s=0.0)
+    executor.ray = fake = FakeRay(cpus=2)
+    executor.drive(pl.runner._Execution(pipe, fake_table(), None, None, False, False, None))
+    assert fake.max_in_flight == 2
+    assert fake.submitted == ["cell[seed=0]", "cell[seed=1]", "eval-cell[seed=0]", "eval-cell[seed=1]",
+                              "cell[seed=2]", "cell[seed=3]", "eval-cell[seed=2]", "eval-cell[seed=3]", "report"]

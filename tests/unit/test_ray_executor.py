@@ -324,10 +324,10 @@ def test_short_stages_are_submitted_before_trainings():
     """Ray runs queued tasks first come, first served: the driver hands it evaluations (and every
     other short stage) before trainings, so a finished cell is evaluated at once."""
     from corkit.pipeline.ray_executor import submission_order
-    from corkit.pipeline.stage import Pipeline, Stage
+    from corkit.pipeline.runner import Job
+    from corkit.pipeline.stage import Stage
 
-    stages = {n: Stage(n, c, {}) for n, c in (("a", "train"), ("b", "train"), ("eval-a", "eval"),
-                                               ("fit", "fit"), ("c", "train"), ("report", "report"))}
-    pipe = Pipeline("p", Path("p.toml"), Path("out"), stages, list(stages))
-    assert submission_order(list(stages), pipe) == ["eval-a", "fit", "report", "a", "b", "c"]
-    assert submission_order(["c", "a"], pipe) == ["c", "a"]  # trains keep their order
+    jobs = [Job(n, Stage(n, c, {}), {}, [], "k", [], "out", []) for n, c in (
+        ("a", "train"), ("b", "train"), ("eval-a", "eval"), ("fit", "fit"), ("c", "train"), ("report", "report"))]
+    assert [j.name for j in submission_order(jobs)] == ["eval-a", "fit", "report", "a", "b", "c"]
+    assert [j.name for j in submission_order([jobs[4], jobs[0]])] == ["c", "a"]  # trains keep their order
