@@ -36,6 +36,15 @@ def list_datasets(
     if json_out:
         print_json(rows)
         return
+    _print_listing(catalog, rows)
+    for name, episodes in catalog.pending().items():  # after the listing's recovery attempts
+        console.print(f"pending: {name} has {episodes} finished episode(s) journaled but not yet committed "
+                      f"as a version (a collect still writing, or one that stopped and whose commit failed "
+                      f"here, e.g. on a full disk); the next corkit command that opens {name} with room to "
+                      f"write commits them", style="yellow", highlight=False, soft_wrap=True)
+
+
+def _print_listing(catalog, rows: list) -> None:
     if not rows:
         console.print(f"no datasets in {catalog.root}; record one with "
                       "`corkit collect --expert reward --env ID -n 10 --dataset NAME --controller greedy` "

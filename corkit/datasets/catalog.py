@@ -37,7 +37,8 @@ from pathlib import Path
 
 from corkit.datasets.api import Dataset
 from corkit.datasets.refs import (ENV_ROOT, JOURNAL_PREFIX, NAME_PATTERN, NameLock, check_name,
-                                  committed_versions, parse_ref, resolve_root, version_path)
+                                  committed_versions, parse_ref, remove_stale_temporaries, resolve_root,
+                                  version_path)
 from corkit.datasets.writer import DatasetWriter, recover_orphans
 from corkit.errors import CorkitError, UnknownIdError
 
@@ -129,8 +130,25 @@ class Catalog:
             return recover_orphans(self.root / name)
         except CorkitError:  # e.g. a damaged latest version: the journal waits, the listing says why
             return []
+        except OSError:  # no room to commit (a full disk): reading must not depend on it
+            remove_stale_temporaries(self.root / name)  # the half-built version holds space
+            return []
         finally:
             lock.release()
+
+    def pending(self) -> dict[str, int]:
+        """Finished episodes journaled but not (yet) committed, per name: a collect still
+        writing, or a dead writer's journal that could not be committed here."""
+        out: dict[str, int] = {}
+        if not self.root.is_dir():
+            return out
+        for directory in sorted(self.root.iterdir()):
+            if directory.is_dir() and NAME_PATTERN.match(directory.name):
+                n = sum(len(list((j / "episodes").glob("*.arrow"))) for j in directory.iterdir()
+                        if j.name.startswith(JOURNAL_PREFIX) and (j / "episodes").is_dir())
+                if n:
+                    out[directory.name] = n
+        return out
 
 def open_catalog(root: str | os.PathLike | None = None) -> Catalog:
     """The catalog at ``root`` (default: ``$CORKIT_DATASETS`` or ``./datasets``)."""

@@ -158,3 +158,37 @@ def test_a_real_full_tmpfs(toy_run, tmp_path, case):
     else:
         assert err.startswith("error: ") and err.count("\n") == 1 and "(ENOSPC); files saved earlier" in err
         assert "iter-000001.pt" in listing
+
+
+# ------------------------------------------------------------------ datasets list, disk full
+def test_datasets_list_on_a_full_disk_lists_every_version_and_says_what_is_pending(cli, tmp_path, monkeypatch):
+    from corkit.benchmarks.datasets import synthetic_episodes
+    from corkit.datasets import open_catalog
+    from tests.unit.test_datasets_catalog import write
+
+    write(tmp_path, "d", synthetic_episodes(2, 5, 3, 2))
+    write(tmp_path, "e", synthetic_episodes(1, 5, 3, 2))
+    w = open_catalog(tmp_path).writer("d", env_id="bench", obs_dim=3, act_dim=2, fps=50)
+    for ep in synthetic_episodes(3, 5, 3, 2, seed=9):
+        w.add_episode(ep)
+    w.lock.release()  # the writer "dies": its journal of 3 episodes waits for the next reader
+    real = fsio._fsync
+
+    def full_disk(fd: int) -> None:  # the commit of the journal needs space the disk has not
+        if ".tmp-v2" in os.readlink(f"/proc/self/fd/{fd}"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(fd)
+
+    monkeypatch.setattr(fsio, "_fsync", full_disk)
+    res = cli("datasets", "list", "--root", tmp_path)
+    assert res.exit_code == 0, res.output
+    assert "d@v1" in res.output and "e@v1" in res.output and "d@v2" not in res.output
+    assert " ".join(res.output.split()).endswith(
+        "pending: d has 3 finished episode(s) journaled but not yet committed as a version (a collect "
+        "still writing, or one that stopped and whose commit failed here, e.g. on a full disk); the next "
+        "corkit command that opens d with room to write commits them")
+    names = sorted(p.name for p in (tmp_path / "d").iterdir())
+    assert [n for n in names if n.startswith(".tmp")] == [] and any(n.startswith(".incoming-") for n in names)
+    monkeypatch.setattr(fsio, "_fsync", real)  # space again: the journal becomes d@v2
+    res = cli("datasets", "list", "--root", tmp_path)
+    assert res.exit_code == 0 and "d@v2" in res.output and "pending" not in res.output, res.output
