@@ -61,6 +61,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -155,28 +156,135 @@ def distributional_lambda_targets(rewards: torch.Tensor, next_quantiles: torch.T
 
     ``rewards``, ``fails``, ``dones``, ``rhos``: (B, T), ρ_t = truncated π/μ of step t's
     action; ``next_quantiles``: (B, T, K) samples of Z(s′_t, a′ ~ π), sorted per step. See
-    the module docstring for the recursion.
+    the module docstring for the recursion. Segments of different lengths can share one call:
+    join them along T and mark each one's last step in ``dones`` (a cut is a segment end).
+
+    The recursion is sequential in time, so its cost is the number of steps the loop takes
+    times the fixed cost of each small torch op (≈ 60 ops a step when written out as above).
+    Both are cut without changing a bit of the result:
+
+    * the trace restarts at every cut (Ẑ_t = one_t there, whatever follows), so the runs
+      between cuts are independent chains. They are packed back to back into lanes as long as
+      the longest chain (:class:`_Lanes`), and the loop runs over one lane instead of the whole
+      segment: ≈ half of it for 1,000-step episodes in an 1,800-step window, with about as
+      many row-steps as before (a lane is a row);
+    * everything that does not depend on Ẑ — the one-step atoms, the weights and their mass
+      recursion, each atom's probability mass, the targets at the cuts — is computed for all
+      steps before the loop; a step whose atoms all carry mass (both weights > 0, the usual
+      case) needs no dead-atom handling, and its projection (:func:`_project_live`) is
+      :func:`project_quantiles`' with the same operations in the same order; other steps
+      (λ = 1, ρ = 0) go through :func:`project_quantiles` itself.
     """
     B, T = rewards.shape
-    not_fail = 1.0 - fails.to(rewards.dtype)
+    K = next_quantiles.shape[-1]
+    scale = gamma * (1.0 - fails.to(rewards.dtype))                        # γ(1 − fail_t)
+    one_step = (rewards[..., None] + scale[..., None] * next_quantiles).reshape(B * T, K)
     cut = dones.to(torch.bool).clone()
     cut[:, -1] = True
-    out = torch.empty(B, T, n_out, dtype=rewards.dtype)
-    target, mass = None, None
-    for t in range(T - 1, -1, -1):
-        scale = (gamma * not_fail[:, t])[:, None]
-        one_step = rewards[:, t, None] + scale * next_quantiles[:, t]
-        if target is None:  # the segment's last step
-            target, mass = project_quantiles([(one_step, 1.0)], n_out), torch.ones(B, dtype=torch.float64)
+    lanes = _Lanes(cut.reshape(-1).numpy())
+    index = torch.from_numpy(lanes.index)
+    take = lambda x: x.reshape(B * T, *x.shape[2:])[index]  # noqa: E731  (L, R, …): lane step, lane
+    r, s, one = take(rewards), take(scale), one_step[index]
+    w_one, w_trace = _lane_weights(take(rhos).double().numpy(), lanes.inner, lam)
+    total = w_one + w_trace
+    m_one, m_trace = w_one / (total * K), w_trace / (total * n_out)          # each atom's probability
+    general = (lanes.inner & ~((m_one > 0) & (m_trace > 0))).any(1)        # steps with dead atoms
+    mass = torch.cat([torch.from_numpy(m_one)[..., None].expand(*m_one.shape, K),
+                      torch.from_numpy(m_trace)[..., None].expand(*m_trace.shape, n_out)], dim=-1)
+    w_one, w_trace = torch.from_numpy(w_one), torch.from_numpy(w_trace)
+    # at a cut Ẑ_t is the one-step target alone: all of them in one call (zeros where padding)
+    ends = torch.from_numpy(lanes.ends)
+    at_cut = torch.zeros(*lanes.index.shape, n_out, dtype=one_step.dtype)
+    at_cut[ends] = project_quantiles([(one[ends], 1.0)], n_out)
+    has_cut = lanes.ends.any(1)
+    tau = quantile_fractions(n_out, torch.float64).expand(lanes.index.shape[1], n_out).contiguous()
+
+    L = lanes.index.shape[0]
+    target = at_cut[L - 1]                                                  # every lane ends with a cut
+    steps = [target]
+    for p in range(L - 2, -1, -1):
+        trace = r[p, :, None] + s[p, :, None] * target
+        if general[p]:  # cut rows included: a zero-weight trace gives the one-step projection's bits
+            target = project_quantiles([(one[p], w_one[p]), (trace, w_trace[p])], n_out)
         else:
-            trace = rewards[:, t, None] + scale * target
-            w_trace = torch.where(cut[:, t], 0.0, lam * rhos[:, t + 1].double() * mass)
-            w_one = torch.where(cut[:, t], 1.0, torch.full((B,), 1.0 - lam, dtype=torch.float64))
-            w_one = torch.where(w_one + w_trace > 0, w_one, 1.0)  # λ = 1 with ρ = 0: keep the one-step
-            target = project_quantiles([(one_step, w_one), (trace, w_trace)], n_out)
-            mass = w_one + w_trace
-        out[:, t] = target
-    return out
+            target = _project_live(one[p], trace, mass[p], tau)
+            if has_cut[p]:
+                target = torch.where(ends[p, :, None], at_cut[p], target)
+        steps.append(target)
+    padded = torch.stack(steps[::-1])                                       # (L, R, n_out)
+    out = torch.empty(B * T, n_out, dtype=rewards.dtype)
+    valid = torch.from_numpy(lanes.valid)
+    out[index[valid]] = padded[valid].to(rewards.dtype)
+    return out.reshape(B, T, n_out)
+
+
+class _Lanes:
+    """The chains of a flat cut mask (B·T steps, row-major, each row's last step a cut) packed
+    into lanes (first fit, longest chain first) of the longest chain's length L.
+
+    ``index`` (L, R): the flat step at lane step p of lane j (chains back to back, the last
+    one ending at p = L − 1; padding before the first repeats a valid step); ``valid``: not
+    padding; ``ends``: a chain's last step, or padding (the recursion starts again there);
+    ``inner``: valid and not an end (the trace goes on from the next lane step)."""
+
+    def __init__(self, cut) -> None:
+        ends = np.flatnonzero(cut)  # no chain crosses rows: every row ends with a cut
+        starts = np.concatenate([[0], ends[:-1] + 1])
+        lengths = ends - starts + 1
+        L = int(lengths.max())
+        free: list[int] = []                 # room left per lane
+        placed = [(0, 0)] * len(ends)        # (lane, first lane step) per chain
+        order = np.argsort(-lengths, kind="stable")
+        for c in order:
+            lane = next((j for j, room in enumerate(free) if room >= lengths[c]), len(free))
+            if lane == len(free):
+                free.append(L)
+            free[lane] -= int(lengths[c])
+            placed[c] = (lane, free[lane])  # filled from the end backwards: right-aligned
+        R = len(free)
+        self.index = np.zeros((L, R), np.int64)
+        self.valid = np.zeros((L, R), bool)
+        for (lane, first), a, n in zip(placed, starts, lengths):
+            self.index[first:first + n, lane] = np.arange(a, a + n)
+            self.valid[first:first + n, lane] = True
+        for lane in range(R):  # padding repeats the lane's first valid step (finite inputs)
+            self.index[:free[lane], lane] = self.index[free[lane], lane]
+        self.ends = ~self.valid
+        self.ends[self.valid] = cut[self.index[self.valid]]
+        self.inner = self.valid & ~self.ends
+
+
+def _lane_weights(rhos, inner, lam: float):
+    """(w_one, w_trace) per lane step, float64 numpy (L, R): the weights of the one-step and
+    trace parts and the mass recursion m_t = w_one + w_trace, run backwards along the lanes
+    with the operations of the recursion in the module docstring; w_one = 1, w_trace = 0 at
+    a cut (which starts the recursion again) and in padding."""
+    L, R = rhos.shape
+    w_one, w_trace = np.ones((L, R)), np.zeros((L, R))
+    mass = np.ones(R)
+    for p in range(L - 2, -1, -1):
+        wt = np.where(inner[p], lam * rhos[p + 1] * mass, 0.0)
+        wo = np.where(inner[p], 1.0 - lam, 1.0)
+        wo = np.where(wo + wt > 0, wo, 1.0)  # λ = 1 with ρ = 0: keep the one-step
+        w_one[p], w_trace[p] = wo, wt
+        mass = wo + wt
+    return w_one, w_trace
+
+
+def _project_live(one: torch.Tensor, trace: torch.Tensor, mass: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+    """:func:`project_quantiles` of [one, trace] when every atom has mass > 0 (``mass`` per
+    atom, float64): the same operations, without the dead-atom keys and counts."""
+    atoms, order = torch.sort(torch.cat([one, trace], dim=1), dim=1, stable=True)
+    mass = mass.gather(1, order)
+    mid = torch.cumsum(mass, dim=1) - 0.5 * mass
+    idx = torch.searchsorted(mid, tau, right=True)
+    lo = (idx - 1).clamp(min=0)
+    hi = idx.clamp(max=atoms.shape[1] - 1)
+    p_lo, p_hi = mid.gather(1, lo), mid.gather(1, hi)
+    inside = hi > lo
+    frac = torch.where(inside, (tau - p_lo) / torch.where(inside, p_hi - p_lo, 1.0), 0.0).to(atoms.dtype)
+    q_lo, q_hi = atoms.gather(1, lo), atoms.gather(1, hi)
+    return q_lo + frac * (q_hi - q_lo)
 
 
 def retrace_targets(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor, fails: torch.Tensor,

@@ -122,26 +122,43 @@ class SDAC(HoldsCore):  # collection, acting, the seam, phase times: its core's
     # ----------------------------------------------------------------- targets
     @torch.no_grad()
     def targets(self) -> dict[str, torch.Tensor]:
-        """The batch, flat: normalised obs, actions, and reward/cost target quantiles (B, N)."""
+        """The batch, flat: normalised obs, actions, and reward/cost target quantiles (B, N).
+
+        The networks run segment by segment (the generator's draws and every product as
+        before); the λ-recursion runs once for all segments, reward and cost rows, joined
+        along time with a cut at each segment's last step — the same targets to the bit
+        (tests), in one loop over the longest run between cuts."""
         c = self.config
-        out: dict[str, list[torch.Tensor]] = {"obs": [], "actions": [], "reward_targets": [], "cost_targets": []}
-        for seg in self.core.draw_segments():
+        segments = self.core.draw_segments()
+        parts: dict[str, list[torch.Tensor]] = {k: [] for k in ("z_next", "rho", "dones")}
+        for seg in segments:
             n, length = seg["rewards"].shape
             flat = lambda x: x.reshape(n * length, *x.shape[2:])  # noqa: E731
             obs, next_obs = flat(seg["obs"]), flat(seg["next_obs"])
-            rho = truncated_ratios(tanh_log_prob(*self.policy(obs), flat(seg["u"])), flat(seg["logp"]),
-                                   c.trace_clip).reshape(n, length)
+            parts["rho"].append(truncated_ratios(tanh_log_prob(*self.policy(obs), flat(seg["u"])), flat(seg["logp"]),
+                                                 c.trace_clip).reshape(n, length))
             next_actions = torch.tanh(self.policy.behaviour(next_obs, self.core.generator)["u"])
-            z_next = torch.cat([critic(next_obs, next_actions).reshape(n, length, -1).sort(dim=-1).values
-                                for critic in (self.reward_critic, self.cost_critic)])
-            both = lambda x: torch.cat([x, x])  # noqa: E731  reward rows, then cost rows
-            targets = distributional_lambda_targets(
-                torch.cat([seg["rewards"], seg["costs"]]), z_next, both(seg["terminated"]), both(seg["dones"]),
-                both(rho), c.gamma, c.td_lambda, c.n_target_quantiles)
-            out["obs"].append(obs)
-            out["actions"].append(flat(seg["actions"]))
-            out["reward_targets"].append(flat(targets[:n]))
-            out["cost_targets"].append(flat(targets[n:]))
+            parts["z_next"].append(torch.cat([critic(next_obs, next_actions).reshape(n, length, -1).sort(dim=-1).values
+                                              for critic in (self.reward_critic, self.cost_critic)]))
+            dones = seg["dones"].clone()
+            dones[:, -1] = True  # the segment ends here
+            parts["dones"].append(dones)
+        joined = lambda key: torch.cat([seg[key] for seg in segments], dim=1)  # noqa: E731
+        both = lambda x: torch.cat([x, x])  # noqa: E731  reward rows, then cost rows
+        targets = distributional_lambda_targets(
+            torch.cat([joined("rewards"), joined("costs")]), torch.cat(parts["z_next"], dim=1),
+            both(joined("terminated")), both(torch.cat(parts["dones"], dim=1)), both(torch.cat(parts["rho"], dim=1)),
+            c.gamma, c.td_lambda, c.n_target_quantiles)
+        out: dict[str, list[torch.Tensor]] = {"obs": [], "actions": [], "reward_targets": [], "cost_targets": []}
+        start = 0
+        for seg in segments:  # flat, segment after segment, as the batch has always been laid out
+            n, length = seg["rewards"].shape
+            block = targets[:, start:start + length].reshape(2, n * length, -1)
+            start += length
+            out["obs"].append(seg["obs"].reshape(n * length, -1))
+            out["actions"].append(seg["actions"].reshape(n * length, -1))
+            out["reward_targets"].append(block[0])
+            out["cost_targets"].append(block[1])
         return {k: torch.cat(v) for k, v in out.items()}
 
     # ----------------------------------------------------------------- update

@@ -281,3 +281,65 @@ def test_quantile_critics_shape_and_small_init():
     out = q(torch.randn(7, 3), torch.randn(7, 2))
     assert out.shape == (7, 2, 5) and out.abs().max() < 0.1
     assert not torch.equal(out[:, 0], out[:, 1])  # independent critics
+
+
+def stepwise_lambda_targets(rewards, next_quantiles, fails, dones, rhos, gamma, lam, n_out):
+    """The recursion as corkit ran it before the chain layout (verbatim): one projection per
+    step over the whole segment. The fast version must give the same bits."""
+    B, T = rewards.shape
+    not_fail = 1.0 - fails.to(rewards.dtype)
+    cut = dones.to(torch.bool).clone()
+    cut[:, -1] = True
+    out = torch.empty(B, T, n_out, dtype=rewards.dtype)
+    target, mass = None, None
+    for t in range(T - 1, -1, -1):
+        scale = (gamma * not_fail[:, t])[:, None]
+        one_step = rewards[:, t, None] + scale * next_quantiles[:, t]
+        if target is None:
+            target, mass = D.project_quantiles([(one_step, 1.0)], n_out), torch.ones(B, dtype=torch.float64)
+        else:
+            trace = rewards[:, t, None] + scale * target
+            w_trace = torch.where(cut[:, t], 0.0, lam * rhos[:, t + 1].double() * mass)
+            w_one = torch.where(cut[:, t], 1.0, torch.full((B,), 1.0 - lam, dtype=torch.float64))
+            w_one = torch.where(w_one + w_trace > 0, w_one, 1.0)
+            target = D.project_quantiles([(one_step, w_one), (trace, w_trace)], n_out)
+            mass = w_one + w_trace
+        out[:, t] = target
+    return out
+
+
+def sdac_like_segments(seed, B=6, T=300, K=50, episode=70, dtype=torch.float32):
+    """Float32 segments as SDAC hands them over: sorted next-state quantiles, episode ends at
+    staggered times, some terminals, ratios up to the clip and a few exact zeros."""
+    g = torch.Generator().manual_seed(seed)
+    rewards = torch.randn(B, T, generator=g, dtype=dtype) * 0.1
+    z = torch.sort(torch.randn(B, T, K, generator=g, dtype=dtype), dim=-1).values
+    phase = torch.randint(0, episode, (B, 1), generator=g)
+    dones = (torch.arange(T)[None, :] + phase) % episode == episode - 1
+    fails = dones & (torch.rand(B, T, generator=g) < 0.5)
+    rhos = D.truncated_ratios(torch.randn(B, T, generator=g, dtype=dtype) * 2, torch.zeros(B, T, dtype=dtype), 100.0)
+    rhos[torch.rand(B, T, generator=g) < 0.01] = 0.0   # ρ = 0: steps through the general projection
+    return rewards, z, fails, dones, rhos
+
+
+@pytest.mark.parametrize("lam", [0.97, 0.5, 1.0, 0.0])
+def test_chain_layout_gives_the_stepwise_recursions_bits(lam):
+    for seed in range(3):
+        args = sdac_like_segments(seed)
+        fast = D.distributional_lambda_targets(*args, 0.99, lam, 50)
+        assert torch.equal(fast, stepwise_lambda_targets(*args, 0.99, lam, 50))
+    # float64 rows without any episode end (one chain per row), and a single step
+    args = sdac_like_segments(7, B=3, T=40, K=12, episode=10**6, dtype=torch.float64)
+    assert torch.equal(D.distributional_lambda_targets(*args, 0.9, lam, 8), stepwise_lambda_targets(*args, 0.9, lam, 8))
+    one = tuple(a[:, :1] for a in args)
+    assert torch.equal(D.distributional_lambda_targets(*one, 0.9, lam, 8), stepwise_lambda_targets(*one, 0.9, lam, 8))
+
+
+def test_segments_joined_along_time_with_a_cut_at_each_seam_equal_separate_calls():
+    a, b = sdac_like_segments(1, T=40), sdac_like_segments(2, T=260)
+    joined = [torch.cat([x, y], dim=1) for x, y in zip(a, b)]
+    joined[3] = joined[3].clone()
+    joined[3][:, 39] = True  # the first segment's last step
+    out = D.distributional_lambda_targets(*joined, 0.99, 0.97, 50)
+    assert torch.equal(out[:, :40], D.distributional_lambda_targets(*a, 0.99, 0.97, 50))
+    assert torch.equal(out[:, 40:], D.distributional_lambda_targets(*b, 0.99, 0.97, 50))

@@ -287,3 +287,47 @@ def test_speed_options_keep_the_step_inside_the_trust_region():
     exact = losses()
     np.testing.assert_allclose(losses(bf16_critics=True), exact, rtol=0.05)
     losses(fisher_subsample=3)
+
+
+def segment_by_segment_targets(algo):
+    """SDAC.targets as it was before the segments shared one λ-recursion (verbatim, with the
+    stepwise recursion): the new path must give the same bits."""
+    from test_algos_distributional import stepwise_lambda_targets
+    from corkit.algos.distributional import truncated_ratios
+
+    c = algo.config
+    out = {"obs": [], "actions": [], "reward_targets": [], "cost_targets": []}
+    with torch.no_grad():
+        for seg in algo.core.draw_segments():
+            n, length = seg["rewards"].shape
+            flat = lambda x: x.reshape(n * length, *x.shape[2:])  # noqa: E731
+            obs, next_obs = flat(seg["obs"]), flat(seg["next_obs"])
+            rho = truncated_ratios(tanh_log_prob(*algo.policy(obs), flat(seg["u"])), flat(seg["logp"]),
+                                   c.trace_clip).reshape(n, length)
+            next_actions = torch.tanh(algo.policy.behaviour(next_obs, algo.core.generator)["u"])
+            z_next = torch.cat([critic(next_obs, next_actions).reshape(n, length, -1).sort(dim=-1).values
+                                for critic in (algo.reward_critic, algo.cost_critic)])
+            both = lambda x: torch.cat([x, x])  # noqa: E731
+            targets = stepwise_lambda_targets(
+                torch.cat([seg["rewards"], seg["costs"]]), z_next, both(seg["terminated"]), both(seg["dones"]),
+                both(rho), c.gamma, c.td_lambda, c.n_target_quantiles)
+            out["obs"].append(obs)
+            out["actions"].append(flat(seg["actions"]))
+            out["reward_targets"].append(flat(targets[:n]))
+            out["cost_targets"].append(flat(targets[n:]))
+    return {k: torch.cat(v) for k, v in out.items()}
+
+
+def test_targets_of_all_segments_in_one_recursion_equal_the_segment_by_segment_ones():
+    torch.manual_seed(4)
+    algo, col = make(), ToyCollector(num_envs=3, seed=2)
+    run(algo, col, 6)  # the replay now holds latest blocks and windows with many episode ends
+    state = algo.core.generator.get_state()
+    fast = algo.targets()
+    after = algo.core.generator.get_state()
+    algo.core.generator.set_state(state)
+    slow = segment_by_segment_targets(algo)
+    assert fast.keys() == slow.keys() and fast["obs"].shape[0] == algo.config.batch_size
+    for k in fast:
+        assert torch.equal(fast[k], slow[k]), k
+    assert torch.equal(after, algo.core.generator.get_state())  # the same draws, in the same order
