@@ -13,7 +13,7 @@ from corkit.cli.common import console, err_console, print_json, progress, table
 
 def fit_command(
     store: Annotated[Path, typer.Option("--store", help="Store directory (stores/NAME).")],
-    kernel: Annotated[str, typer.Option("--kernel", help="paper: the paper's formula (default, exact); knn: RMS distance to the K nearest states of each set (a faiss index in the store); classifier: a calibrated probability of 'reward expert' from a small network.")] = "paper",
+    kernel: Annotated[str, typer.Option("--kernel", help="paper: the paper's formula (default, exact); knn: RMS distance to the K nearest states of each set (a faiss index in the store); classifier: a calibrated probability of 'reward expert' from a small network; auto: measure each on held-out episodes and keep the best separation (says which and why).")] = "paper",
     k: Annotated[int, typer.Option("--k", help="knn: neighbours per set (K = set size is the paper's formula).")] = 16,
     index: Annotated[str, typer.Option("--index", help="knn: flat (exact) | hnsw | ivf (approximate, for large stores; recall measured and reported).")] = "flat",
     nprobe: Annotated[Optional[int], typer.Option("--nprobe", help="knn ivf: inverted lists visited per query (default 16).")] = None,
@@ -120,6 +120,8 @@ def print_separation(d: dict[str, Any], title_prefix: str = "") -> None:
 
 def print_report(d: dict[str, Any]) -> None:
     print_separation(d)
+    if d.get("auto"):
+        console.print(f"kernel auto: {d['auto']['reason']}", highlight=False, soft_wrap=True)
     console.print(f"kernel: {describe_kernel(d['kernel'])}")
     console.print(f"msd reward {d['msd_reward']:.6g}, msd safe {d['msd_safe']:.6g}, "
                   f"||μ_reward − μ_safe|| {d['mean_distance']:.6g}; written to "

@@ -29,7 +29,7 @@ def build(
 ) -> None:
     """Stream the datasets' states and actions into an indexed, memory-mappable store.
 
-    The documented flow is `store build`, then `corkit fit --store OUT` (or pass --fit).
+    The documented flow is `store build`, then `corkit fit --store OUT --kernel auto` (or pass --fit).
     """
     from corkit.store import BuildConfig, build_store, open_store
 
@@ -65,7 +65,8 @@ def build(
         if fit_report.warning:
             err_console.print(f"[bold yellow]warning:[/] {fit_report.warning}", highlight=False)
     else:
-        console.print(f"next: [bold]corkit fit --store {path}[/]")
+        # auto: the paper's formula hardly spreads CoR on scripted experts; auto says which kernel does
+        console.print(f"next: [bold]corkit fit --store {path} --kernel auto[/]")
 
 
 @app.command("show")

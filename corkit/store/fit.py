@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -55,7 +55,7 @@ class FitConfig:
     store: Path
     alpha: float = 3.0
     normalize: str = "none"
-    kernel: str = "paper"
+    kernel: str = "paper"           # or "auto": every kernel measured, the best separation kept
     k: int = DEFAULT_K
     index: str = "flat"
     nprobe: int | None = None
@@ -98,10 +98,13 @@ class FitReport:
     schema: str = REPORT_SCHEMA
     thresholds: dict[str, float] = field(default_factory=lambda: {"min_auc": MIN_AUC,
                                                                    "min_spread": MIN_SPREAD})
+    auto: dict[str, Any] | None = None  # --kernel auto: the kernel it kept and why
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["separation"] = [s.to_dict() for s in self.separation]
+        if d["auto"] is None:  # an explicit --kernel: the report (and stats.json) as before auto
+            del d["auto"]
         return d
 
 
@@ -207,9 +210,10 @@ def _subset(matrix: Any, ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(matrix[rows]), np.stack([stops - lengths, stops], axis=1)
 
 
-def held_out_separation(cfg: FitConfig, st: Store, alpha: float,
-                        on_rows: OnRows | None = None) -> tuple[list[Separation], dict[str, Any]]:
-    """Fit each diagnosed kernel on the fit episodes, evaluate it on held-out states."""
+def held_out_separation(cfg: FitConfig, st: Store, alpha: float, on_rows: OnRows | None = None,
+                        names: list[str] | None = None) -> tuple[list[Separation], dict[str, Any]]:
+    """Fit each diagnosed kernel (``names``, default: the config's, and every other with
+    ``compare``) on the fit episodes, evaluate it on held-out states."""
     rng = np.random.default_rng(cfg.seed)
     ranges = {s: episode_ranges(st, s) for s in layout.SETS}
     splits = {s: split_ranges(ranges[s][0], cfg.holdout, rng) for s in layout.SETS}
@@ -220,7 +224,7 @@ def held_out_separation(cfg: FitConfig, st: Store, alpha: float,
         held[s] = np.asarray(st.states(s)[rows])
     fit_stats = CorStats(alpha, cfg.normalize, ranges_stats(fit_data["reward"], fit_ranges["reward"]),
                          ranges_stats(fit_data["safe"], fit_ranges["safe"]), st.content_hash)
-    names = [cfg.kernel] + ([k for k in KERNELS if k != cfg.kernel] if cfg.compare else [])
+    names = names or [cfg.kernel] + ([k for k in KERNELS if k != cfg.kernel] if cfg.compare else [])
     out = []
     for name in names:
         spec = cfg.spec(name)
@@ -295,7 +299,56 @@ def _remove_stale(directory: Path, keep: set[str]) -> None:
                 f.unlink(missing_ok=True)
 
 
+# --kernel auto: AUCs this close count as ranking equally well (a held-out AUC is an estimate
+# from one split of correlated episodes; a gap this small is not worth a narrower CoR), and the
+# spread decides
+AUTO_AUC_TIE = 0.02
+
+
+def _auto_candidates() -> tuple[list[str], list[str]]:
+    """The kernels ``--kernel auto`` measures, and notes on those it cannot (knn without faiss)."""
+    try:
+        import faiss  # noqa: F401  (the optional `index` extra)
+    except ImportError:
+        return [k for k in KERNELS if k != "knn"], ["knn not measured (needs faiss-cpu: pip install faiss-cpu)"]
+    return list(KERNELS), []
+
+
+def choose_kernel(seps: list[Separation], notes: list[str] = ()) -> dict[str, Any]:
+    """``--kernel auto``'s choice among measured kernels: those that separate, if any; of them
+    the ones ranking about as well as the best (held-out AUC within :data:`AUTO_AUC_TIE`); of
+    those the widest spread, which moves the shaped reward and cost the most. Returns the
+    kernel and the sentence that says why."""
+    pool = [s for s in seps if s.separated] or list(seps)
+    top = max(s.auc for s in pool)
+    best = max((s for s in pool if s.auc >= top - AUTO_AUC_TIE), key=lambda s: (s.spread, s.auc))
+
+    def numbers(s: Separation) -> str:
+        lacks = [w for w, bad in (("AUC", s.auc < MIN_AUC), ("spread", s.spread < MIN_SPREAD)) if bad]
+        return (f"AUC {s.auc:.3f}, spread {s.spread:.3g}"
+                + (f", too little {' and '.join(lacks)}" if lacks else ""))
+
+    separating = [s for s in seps if s.separated]
+    if len(separating) == 1:
+        why = f"kept {best.kernel}, the one kernel of {len(seps)} that separates the experts ({numbers(best)})"
+    elif separating:
+        why = (f"kept {best.kernel}: of the {len(separating)} kernels that separate the experts it ranks "
+               f"about as well as the best (held-out AUC within {AUTO_AUC_TIE}) and spreads CoR the "
+               f"widest ({numbers(best)})")
+    else:
+        why = (f"kept {best.kernel}, the best of {len(seps)} kernels, though none separates the experts "
+               f"({numbers(best)})")
+    others = [f"{s.kernel}: {numbers(s)}" for s in seps if s is not best] + list(notes)
+    if others:
+        why += "; " + "; ".join(others)
+    return {"chosen": best.kernel, "reason": why + "; the paper's formula is --kernel paper",
+            "measured": [s.kernel for s in seps]}
+
+
 def check_config(cfg: FitConfig) -> KernelSpec:
+    if cfg.kernel not in KERNELS:
+        raise CorkitError(f"unknown --kernel {cfg.kernel!r}; known kernels: {', '.join(KERNELS)}, or auto "
+                          f"(each measured, the best held-out separation kept)")
     check_alpha(cfg.alpha)
     if cfg.normalize not in NORMALIZE:
         raise CorkitError(f"unknown --normalize {cfg.normalize!r}; choose none or standard")
@@ -310,11 +363,14 @@ def check_config(cfg: FitConfig) -> KernelSpec:
 
 
 def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
-    """Fit CoR statistics and the kernel on a store and write them into it (see the module doc)."""
-    spec = check_config(cfg)
+    """Fit CoR statistics and the kernel on a store and write them into it (see the module doc);
+    ``--kernel auto`` measures every kernel's held-out separation first and fits the best."""
+    auto = cfg.kernel == "auto"
+    spec = check_config(replace(cfg, kernel="paper") if auto else cfg)
     alpha = float(cfg.alpha)
     st: Store = open_store(cfg.store, with_stats=False)
-    spec.check_sizes(len(st.reward_states), len(st.safe_states))
+    if not auto:
+        spec.check_sizes(len(st.reward_states), len(st.safe_states))
     stats_by_set = {}
     for set_name in layout.SETS:
         name = layout.matrix_file(set_name, "states")
@@ -328,6 +384,26 @@ def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
         stats_by_set[set_name] = s
     stats = CorStats(alpha, cfg.normalize, stats_by_set["reward"], stats_by_set["safe"],
                      st.content_hash)
+    # held-out separation first: --kernel auto chooses by it (the kernel fitted below on every
+    # state does not enter it, so the order changes no number)
+    chosen = None
+    if min(len(st.reward_states), len(st.safe_states)) >= 2:
+        names, notes = _auto_candidates() if auto else (None, [])
+        seps, holdout = held_out_separation(cfg, st, alpha, on_rows, names)
+        if auto:
+            chosen = choose_kernel(seps, notes)
+            seps = sorted(seps, key=lambda s: s.kernel != chosen["chosen"])  # the fitted one first
+    else:
+        seps, holdout = [], {"fraction": cfg.holdout, "seed": cfg.seed,
+                             "sample": cfg.holdout_sample, "split": None,
+                             "episode_index_rebuilt": False}
+        if auto:
+            chosen = {"chosen": "paper", "reason": "kept paper: too few states to measure any kernel's "
+                      "held-out separation", "measured": []}
+    if auto:
+        cfg = replace(cfg, kernel=chosen["chosen"], compare=True)  # every kernel was measured
+        spec = cfg.spec()
+        spec.check_sizes(len(st.reward_states), len(st.safe_states))
     if on_rows is not None:
         on_rows(f"kernel {spec.name}", 0, 1)
     fitted = fit_kernel(spec, stats, {s: st.states(s) for s in layout.SETS},
@@ -338,12 +414,6 @@ def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
         t0 = time.perf_counter()
         fitted.evaluator(sample)
         fitted.info["states_per_s"] = len(sample) / max(time.perf_counter() - t0, 1e-9)
-    if min(len(st.reward_states), len(st.safe_states)) >= 2:
-        seps, holdout = held_out_separation(cfg, st, alpha, on_rows)
-    else:
-        seps, holdout = [], {"fraction": cfg.holdout, "seed": cfg.seed,
-                             "sample": cfg.holdout_sample, "split": None,
-                             "episode_index_rebuilt": False}
     files = _write_kernel(fitted, st.path)
     info = dict(fitted.info)
     if files:
@@ -363,7 +433,7 @@ def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
     report = FitReport(str(st.path), st.content_hash, alpha, cfg.normalize, stats.msd_reward,
                        stats.msd_safe, float(np.linalg.norm(stats.mu_reward - stats.mu_safe)),
                        record, holdout, cfg.lambda_r, cfg.lambda_c, _per_step(st), seps,
-                       bool(seps) and seps[0].separated, warning)
+                       bool(seps) and seps[0].separated, warning, auto=chosen)
     final = CorStats(alpha, cfg.normalize, stats.reward, stats.safe, st.content_hash,
                      diagnostics=report.to_dict(), kernel=record)
     try:
