@@ -31,3 +31,23 @@ def test_inspect_datasets_notebook_runs(tmp_path, monkeypatch):
 
     ds = load("toy-demos", tmp_path / "datasets")
     assert ds.version == 2 and sorted(set(ds.episodes.expert)) == ["reward_expert", "safe_expert"]
+
+
+def test_the_documented_command_runs_the_notebook(tmp_path):
+    """README: `jupyter execute notebooks/inspect_datasets.ipynb` (nbclient's CLI, in [dev])."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    jupyter = Path(sys.executable).parent / "jupyter"
+    if not jupyter.exists():
+        jupyter = shutil.which("jupyter")
+    assert jupyter, "the [dev] install provides the jupyter command (nbclient)"
+    env = {**os.environ, "CORKIT_NOTEBOOK_ROOT": str(tmp_path / "datasets")}
+    res = subprocess.run([str(jupyter), "execute", str(NOTEBOOK)], cwd=tmp_path, env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    from corkit.datasets import load
+
+    assert load("toy-demos", tmp_path / "datasets").version == 2
