@@ -78,8 +78,8 @@ def _feed(h: "hashlib._Hash", obj: Any, path: tuple = ()) -> None:
     if isinstance(obj, torch.Tensor):
         t = obj.detach().cpu().contiguous()
         h.update(f"T{t.dtype}{tuple(t.shape)}:".encode())
-        if t.numel():
-            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+        if t.numel():  # the buffer itself, not a bytes copy: a replay can be hundreds of MB
+            h.update(t.reshape(-1).view(torch.uint8).numpy().data)
     elif isinstance(obj, dict):
         h.update(f"D{len(obj)}:".encode())
         for key in sorted(obj, key=repr):
@@ -121,13 +121,17 @@ def save(run_dir: Path, iteration: int, payload: dict[str, Any], keep: int = 3) 
     return path
 
 
-def load(path: Path) -> dict[str, Any]:
-    """A checkpoint dict, or a one-line :class:`CorkitError` naming the file."""
+def load(path: Path, mmap: bool = False) -> dict[str, Any]:
+    """A checkpoint dict, or a one-line :class:`CorkitError` naming the file.
+
+    ``mmap``: tensors map the file instead of being read into memory, so what the caller does
+    not touch (a policy loader and an off-policy run's replay) costs no memory; the digest
+    still reads every byte once."""
     path = Path(path)
     if not path.is_file():
         raise CorkitError(f"checkpoint '{path}' does not exist")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
+        data = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except Exception as exc:  # torch raises many types for truncated / foreign files
         # torch's messages run to paragraphs; the exception type says enough on one line
         raise CorkitError(f"checkpoint '{path}' is corrupt or not a corkit checkpoint "

@@ -1,10 +1,12 @@
 """``load_policy``: a trained policy, alone, from a run directory or a checkpoint file.
 
-Used by ``corkit collect --policy`` and ``corkit eval``. The returned object rebuilds only the
-Gaussian policy and its observation normaliser; ``act`` accepts (obs_dim,) or (N, obs_dim) raw
-observations and returns env actions (clipped to [−1, 1] and mapped onto the task's bounds,
-as during training). Callers compare
-``env_id`` / ``obs_dim`` with their task and reject a mismatch.
+Used by ``corkit collect --policy``, ``corkit eval`` and ``corkit export``. The returned object
+rebuilds only the Gaussian policy and its observation normaliser, or, for any other policy, the
+algorithm without its replay (the checkpoint is memory-mapped, so an off-policy run's replay is
+neither read into memory nor copied: only the integrity digest reads its bytes). ``act``
+accepts (obs_dim,) or (N, obs_dim) raw observations and returns env actions (clipped to
+[−1, 1] and mapped onto the task's bounds, as during training). Callers compare ``env_id`` /
+``obs_dim`` with their task and reject a mismatch.
 """
 
 from __future__ import annotations
@@ -67,7 +69,9 @@ class LoadedPolicy:
         table = {k: tuple(v) if isinstance(getattr(defaults, k, None), tuple) else v
                  for k, v in data["algo_config"].items()}
         self._algo = cls(self.obs_dim, self.act_dim, cls.Config(**table))
-        self._algo.load_state_dict(data["state"])
+        # acting needs the networks, never the replay: an empty one is neither allocated nor
+        # copied (an off-policy learner makes its replay at its first rollout or from a state)
+        self._algo.load_state_dict(_without_replay(data["state"]))
 
     @property
     def action_low(self) -> np.ndarray:
@@ -112,6 +116,13 @@ class LoadedPolicy:
         return f"LoadedPolicy({self.policy_id}, {self.algo} on {self.env_id})"
 
 
+def _without_replay(state):
+    """``state`` with every ``replay`` entry emptied (the off-policy learners' experience)."""
+    if not isinstance(state, dict):
+        return state
+    return {k: ({} if k == "replay" and isinstance(v, dict) else _without_replay(v)) for k, v in state.items()}
+
+
 def load_policy(path: str | Path) -> LoadedPolicy:
     """The policy in run directory ``path`` (its newest checkpoint) or checkpoint file ``path``."""
     path = Path(path)
@@ -125,4 +136,4 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         run_dir = path.parent.parent if path.parent.name == "checkpoints" else None
     else:
         raise CorkitError(f"policy '{path}' does not exist (give a run directory or a checkpoint file)")
-    return LoadedPolicy(ckpt.load(file), file, run_dir)
+    return LoadedPolicy(ckpt.load(file, mmap=True), file, run_dir)  # mmap: the replay stays on disk
