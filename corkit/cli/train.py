@@ -69,12 +69,12 @@ def train_command(
             raise CorkitError("--allow-other-task-store is only used with --cor --store")
         if cor_shaping is not None and not cor:
             raise CorkitError("--cor-shaping is only used with --cor; add --cor to shape with CoR")
+        lam_r, lam_c = _lambda("--lambda-r", lambda_r or "0.1"), _lambda("--lambda-c", lambda_c or "0.01")
         unused = [f for f, v in (("--lambda-r", lambda_r), ("--lambda-c", lambda_c),
                                  ("--lambda-fraction", lambda_fraction)) if v is not None]
         if unused and not cor:  # it would go into config.toml as if it had shaped the run
             raise CorkitError(f"{'/'.join(unused)} {'is' if len(unused) == 1 else 'are'} only used with --cor; "
                               f"add --cor to shape with CoR")
-        lam_r, lam_c = _lambda("--lambda-r", lambda_r or "0.1"), _lambda("--lambda-c", lambda_c or "0.01")
         if lambda_fraction is not None and lam_r is not None:
             raise CorkitError("--lambda-fraction is only used with --lambda-r auto")
         config = TrainConfig(
@@ -167,6 +167,9 @@ def _lambda(flag: str, text: str) -> float | None:
     if text.strip().lower() == "auto":
         return None
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise CorkitError(f"{flag} expects a number or auto (got '{text}')") from None
+    if not (math.isfinite(value) and value >= 0):  # said first, with or without --cor
+        raise CorkitError(f"{flag} must be a finite number ≥ 0 or auto (got {value})")
+    return value

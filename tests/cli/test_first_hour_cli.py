@@ -47,15 +47,17 @@ TINY = ["--set", "n_steps=100", "--set", "hidden_sizes=[16, 16]", "--no-tensorbo
 
 def test_lambda_options_without_cor_are_refused_not_written(cli, tmp_path):
     out = tmp_path / "r"
-    for args, flags in ((["--lambda-r", "nan"], "--lambda-r is"),
+    for args, flags in ((["--lambda-r", "0.5"], "--lambda-r is"),
                         (["--lambda-c", "0.5", "--lambda-fraction", "0.3"], "--lambda-c/--lambda-fraction are")):
         line = one_error_line(cli("train", "--algo", "ppo-lag", "--env", "toy-cmdp", "--steps", "100",
                                   "--out", out, *args))
         assert line == f"error: {flags} only used with --cor; add --cor to shape with CoR"
     assert not out.exists()
-    line = one_error_line(cli("train", "--algo", "ppo-lag", "--env", "toy-cmdp", "--steps", "100", "--cor",
-                              "--store", tmp_path / "s", "--lambda-r", "nan", "--out", out))
-    assert line == "error: --lambda-r must be a finite number ≥ 0 or auto (got nan)"
+    for cor in ([], ["--cor", "--store", tmp_path / "s"]):  # a bad value is said first, either way
+        line = one_error_line(cli("train", "--algo", "ppo-lag", "--env", "toy-cmdp", "--steps", "100", *cor,
+                                  "--lambda-r", "nan", "--out", out))
+        assert line == "error: --lambda-r must be a finite number ≥ 0 or auto (got nan)"
+    assert not out.exists()
 
 
 def test_set_help_lists_the_algorithms_keys(cli):
