@@ -367,11 +367,33 @@ def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
     ``--kernel auto`` measures every kernel's held-out separation first and fits the best."""
     auto = cfg.kernel == "auto"
     spec = check_config(replace(cfg, kernel="paper") if auto else cfg)
-    alpha = float(cfg.alpha)
     st: Store = open_store(cfg.store, with_stats=False)
     if not auto:
         spec.check_sizes(len(st.reward_states), len(st.safe_states))
-    stats_by_set = {}
+    stats = _set_statistics(cfg, st, on_rows)
+    # held-out separation first: --kernel auto chooses by it (the kernel fitted below on every
+    # state does not enter it, so the order changes no number)
+    seps, holdout, chosen = _held_out(cfg, st, on_rows, auto)
+    if auto:
+        cfg = replace(cfg, kernel=chosen["chosen"], compare=True)  # every kernel was measured
+        spec = cfg.spec()
+        spec.check_sizes(len(st.reward_states), len(st.safe_states))
+    fitted = _fit_on_every_state(spec, stats, st, cfg, on_rows)
+    files = _write_kernel(fitted, st.path)
+    record = _kernel_record(spec, fitted, files)
+    report = FitReport(str(st.path), st.content_hash, stats.alpha, cfg.normalize, stats.msd_reward,
+                       stats.msd_safe, float(np.linalg.norm(stats.mu_reward - stats.mu_safe)),
+                       record, holdout, cfg.lambda_r, cfg.lambda_c, _per_step(st), seps,
+                       bool(seps) and seps[0].separated, _all_warnings(cfg, seps, st, spec, record, holdout),
+                       auto=chosen)
+    _commit(st.path, replace(stats, diagnostics=report.to_dict(), kernel=record), files)
+    return report
+
+
+def _set_statistics(cfg: FitConfig, st: Store, on_rows: OnRows | None) -> CorStats:
+    """μ and msd of each expert set (one streaming pass over its states, which ``--verify`` also
+    re-hashes against the manifest, with the set's actions)."""
+    by_set = {}
     for set_name in layout.SETS:
         name = layout.matrix_file(set_name, "states")
         tick = (lambda n, s=set_name: on_rows(f"stats {s}", n, len(st.states(s)))) if on_rows else None
@@ -379,70 +401,80 @@ def fit_store(cfg: FitConfig, on_rows: OnRows | None = None) -> FitReport:
         if cfg.verify:
             _check_hash(st.path, name, st.manifest["files"][name]["sha256"], sha)
             act = layout.matrix_file(set_name, "actions")
-            _check_hash(st.path, act, st.manifest["files"][act]["sha256"],
-                        layout.sha256_file(st.path / act))
-        stats_by_set[set_name] = s
-    stats = CorStats(alpha, cfg.normalize, stats_by_set["reward"], stats_by_set["safe"],
-                     st.content_hash)
-    # held-out separation first: --kernel auto chooses by it (the kernel fitted below on every
-    # state does not enter it, so the order changes no number)
-    chosen = None
-    if min(len(st.reward_states), len(st.safe_states)) >= 2:
-        names, notes = _auto_candidates() if auto else (None, [])
-        seps, holdout = held_out_separation(cfg, st, alpha, on_rows, names)
-        if auto:
-            chosen = choose_kernel(seps, notes)
-            seps = sorted(seps, key=lambda s: s.kernel != chosen["chosen"])  # the fitted one first
-    else:
-        seps, holdout = [], {"fraction": cfg.holdout, "seed": cfg.seed,
-                             "sample": cfg.holdout_sample, "split": None,
-                             "episode_index_rebuilt": False}
-        if auto:
-            chosen = {"chosen": "paper", "reason": "kept paper: too few states to measure any kernel's "
-                      "held-out separation", "measured": []}
-    if auto:
-        cfg = replace(cfg, kernel=chosen["chosen"], compare=True)  # every kernel was measured
-        spec = cfg.spec()
-        spec.check_sizes(len(st.reward_states), len(st.safe_states))
+            _check_hash(st.path, act, st.manifest["files"][act]["sha256"], layout.sha256_file(st.path / act))
+        by_set[set_name] = s
+    return CorStats(float(cfg.alpha), cfg.normalize, by_set["reward"], by_set["safe"], st.content_hash)
+
+
+def _held_out(cfg: FitConfig, st: Store, on_rows: OnRows | None, auto: bool
+              ) -> tuple[list[Separation], dict[str, Any], dict[str, Any] | None]:
+    """(separations, the held-out split, --kernel auto's choice or None); no separation for a
+    set of fewer than two states."""
+    if min(len(st.reward_states), len(st.safe_states)) < 2:
+        holdout = {"fraction": cfg.holdout, "seed": cfg.seed, "sample": cfg.holdout_sample, "split": None,
+                   "episode_index_rebuilt": False}
+        chosen = {"chosen": "paper", "reason": "kept paper: too few states to measure any kernel's "
+                  "held-out separation", "measured": []} if auto else None
+        return [], holdout, chosen
+    names, notes = _auto_candidates() if auto else (None, [])
+    seps, holdout = held_out_separation(cfg, st, float(cfg.alpha), on_rows, names)
+    if not auto:
+        return seps, holdout, None
+    chosen = choose_kernel(seps, notes)
+    return sorted(seps, key=lambda s: s.kernel != chosen["chosen"]), holdout, chosen  # the fitted one first
+
+
+def _fit_on_every_state(spec: KernelSpec, stats: CorStats, st: Store, cfg: FitConfig,
+                        on_rows: OnRows | None) -> FittedKernel:
+    """The kernel fitted on every state of both sets, and (kNN, classifier) the states/s training
+    will see on a batch of expert states."""
     if on_rows is not None:
         on_rows(f"kernel {spec.name}", 0, 1)
     fitted = fit_kernel(spec, stats, {s: st.states(s) for s in layout.SETS},
                         {s: episode_ranges(st, s)[0] for s in layout.SETS}, cfg.recall_queries)
-    if spec.name != "paper":  # what training will see: states/s on a batch of expert states
+    if spec.name != "paper":
         sample = np.concatenate([np.asarray(st.states(s)[stride_sample(
             np.arange(len(st.states(s))), SPEED_SAMPLE // 2)]) for s in layout.SETS])
         t0 = time.perf_counter()
         fitted.evaluator(sample)
         fitted.info["states_per_s"] = len(sample) / max(time.perf_counter() - t0, 1e-9)
-    files = _write_kernel(fitted, st.path)
+    return fitted
+
+
+def _kernel_record(spec: KernelSpec, fitted: FittedKernel, files: dict[str, Any]) -> dict[str, Any]:
     info = dict(fitted.info)
     if files:
         info["bytes"] = int(sum(f["bytes"] for f in files.values()))
-    record = {"name": spec.name, "params": spec.params(), "files": files, "info": info}
+    return {"name": spec.name, "params": spec.params(), "files": files, "info": info}
+
+
+def _all_warnings(cfg: FitConfig, seps: list[Separation], st: Store, spec: KernelSpec, record: dict[str, Any],
+                  holdout: dict[str, Any]) -> str | None:
+    """The fit's warning line: weak separation, a slow exact kNN, a repaired episode index."""
     warning = _warning(cfg, seps, st)
-    if spec.name == "knn" and spec.index == "flat" and info["states_per_s"] < SLOW_STATES_PER_S:
-        note = (f"exact kNN search runs at {info['states_per_s']:,.0f} states/s on this store; an "
-                f"approximate index keeps training fast: --index ivf or hnsw (recall measured; "
-                f"see `corkit bench cor --kernel knn`)")
-        warning = note if warning is None else f"{warning}. Also: {note}"
+    notes = []
+    if spec.name == "knn" and spec.index == "flat" and record["info"]["states_per_s"] < SLOW_STATES_PER_S:
+        notes.append(f"exact kNN search runs at {record['info']['states_per_s']:,.0f} states/s on this store; an "
+                     f"approximate index keeps training fast: --index ivf or hnsw (recall measured; "
+                     f"see `corkit bench cor --kernel knn`)")
     if holdout["episode_index_rebuilt"]:
-        note = (f"store {st.path}: its episode index has inconsistent row offsets (a `store build` "
-                f"bug); the held-out split used offsets rebuilt from the episode lengths — rebuild "
-                f"the store once `store build` is fixed")
+        notes.append(f"store {st.path}: its episode index has inconsistent row offsets (a `store build` "
+                     f"bug); the held-out split used offsets rebuilt from the episode lengths — rebuild "
+                     f"the store once `store build` is fixed")
+    for note in notes:
         warning = note if warning is None else f"{warning}. Also: {note}"
-    report = FitReport(str(st.path), st.content_hash, alpha, cfg.normalize, stats.msd_reward,
-                       stats.msd_safe, float(np.linalg.norm(stats.mu_reward - stats.mu_safe)),
-                       record, holdout, cfg.lambda_r, cfg.lambda_c, _per_step(st), seps,
-                       bool(seps) and seps[0].separated, warning, auto=chosen)
-    final = CorStats(alpha, cfg.normalize, stats.reward, stats.safe, st.content_hash,
-                     diagnostics=report.to_dict(), kernel=record)
+    return warning
+
+
+def _commit(path: Path, final: CorStats, files: dict[str, Any]) -> None:
+    """stats.json written atomically (the fit takes effect), then the kernel files it no longer
+    names removed; a failed write removes the new files instead and keeps the old fit."""
     try:
-        layout.write_json_atomic(st.path / layout.STATS, final.to_dict())
+        layout.write_json_atomic(path / layout.STATS, final.to_dict())
     except BaseException:
-        _remove_stale(st.path, _referenced(st.path))   # the new files, never recorded
+        _remove_stale(path, _referenced(path))   # the new files, never recorded
         raise
-    _remove_stale(st.path, {f["name"] for f in files.values()})
-    return report
+    _remove_stale(path, {f["name"] for f in files.values()})
 
 
 def _referenced(directory: Path) -> set[str]:
