@@ -46,9 +46,10 @@ says why): SAC-Lag and WCSAC each hold one and add their own cost critic, multip
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -58,6 +59,7 @@ from corkit.algos.buffers import Rollout, episode_sums
 from corkit.algos.nets import load_modules_state, mlp
 from corkit.algos.offpolicy import Experience, check_common, clipped_step, make_generator, require
 from corkit.algos.squashed import TanhGaussianPolicy
+from corkit.algos.stacking import MLPStack, StackedAdam, stackable
 
 
 def validate_sac_fields(c) -> None:
@@ -230,6 +232,8 @@ class SACCore:
         self.optimizers: dict[str, torch.optim.Optimizer] = {
             "policy": torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, foreach=True)}
         self.targets: dict[str, str] = {}  # target net name → online net name
+        self.joint: list[str] = []         # the QEnsembles on (s, a), evaluated together
+        self._stack: _Stacked | None = None  # inside a stacked block (critic_block)
         self.q = self.add_critic("q", QEnsemble(obs_dim, act_dim, c.hidden_sizes, 2, c.activation), c.critic_lr)
         self.temperature = EntropyTemperature(c.alpha_init, c.alpha_lr, c.target_entropy_per_dim * act_dim)
         self.experience = Experience(obs_dim, act_dim, c.replay_size, c.warmup_steps,
@@ -242,6 +246,8 @@ class SACCore:
         self.nets[f"{name}_target"] = frozen_copy(net)
         self.targets[f"{name}_target"] = name
         self.optimizers[name] = torch.optim.Adam(net.parameters(), lr=lr, foreach=True)
+        if isinstance(net, QEnsemble):
+            self.joint.append(name)
         return net
 
     def target(self, name: str) -> nn.Module:
@@ -300,14 +306,64 @@ class SACCore:
         self.experience.restart_episodes()
         self.episodes.restart()
 
+    # ----------------------------------------------------------------- the critics
+    @contextlib.contextmanager
+    def critic_block(self) -> Iterator[None]:
+        """A block of gradient steps (one ``update``). With ``stack_critics`` the joint critics
+        (:attr:`joint`: the twin reward critics and any cost ensemble on (s, a)), their targets
+        and their Adams run stacked inside it (:mod:`corkit.algos.stacking`); everything is
+        written back into the modules and optimisers when it ends, also on an error."""
+        members = [m for name in self.joint for m in self.nets[name].nets]
+        groups, start = [], 0
+        for name in self.joint:
+            n = len(self.nets[name].nets)
+            groups.append((self.optimizers[name], range(start, start + n)))
+            start += n
+        if not (getattr(self.config, "stack_critics", False) and len(members) > 1 and stackable(members)
+                and StackedAdam.compatible(members, groups)):
+            yield
+            return
+        online = MLPStack(members)
+        frozen = MLPStack([m for name in self.joint for m in self.target(name).nets], requires_grad=False)
+        online.open()
+        frozen.open()
+        adam = StackedAdam(online, groups, self.config.max_grad_norm)
+        self._stack = _Stacked(online, frozen, adam, {name: slice(idx.start, idx.stop)
+                                                      for name, (_, idx) in zip(self.joint, groups)})
+        try:
+            yield
+        finally:
+            self._stack = None
+            adam.close()
+            online.close()
+            frozen.close()
+
+    def critic_values(self, obs: torch.Tensor, actions: torch.Tensor, target: bool = False) -> "CriticValues":
+        """The joint critics (or their targets) at (obs, actions), by name, (n_i, B) each."""
+        return CriticValues(self, obs, actions, target)
+
     @torch.no_grad()
-    def reward_target(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """(soft Bellman target of the reward critics, the a′ ~ π(·|s′) it used)."""
+    def reward_target(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, "CriticValues"]:
+        """(soft Bellman target of the reward critics, the a′ ~ π(·|s′) it used, the joint target
+        critics at (s′, a′): a cost critic's target reads its own values from there)."""
         next_a, next_logp = self.sample_policy(batch["next_obs"])
-        next_q = self.target("q")(batch["next_obs"], next_a).min(0).values
-        y = soft_bellman_target(batch["rewards"], batch["terminated"], next_q, next_logp, self.config.gamma,
-                                self.temperature.value)
-        return y, next_a
+        values = self.critic_values(batch["next_obs"], next_a, target=True)
+        y = soft_bellman_target(batch["rewards"], batch["terminated"], values["q"].min(0).values, next_logp,
+                                self.config.gamma, self.temperature.value)
+        return y, next_a, values
+
+    def fit_critics(self, obs: torch.Tensor, actions: torch.Tensor, targets: dict[str, torch.Tensor]
+                    ) -> dict[str, float]:
+        """One ½·MSE step of every joint critic ``name`` towards ``targets[name]``, in
+        :attr:`joint` order (stacked: one step of all); the loss per critic, by name."""
+        st = self._stack
+        if st is None:
+            return {name: self.fit_ensemble(name, obs, actions, targets[name]) for name in self.joint}
+        pred = st.online(torch.cat([obs, actions], dim=-1)).squeeze(-1)
+        losses = {name: 0.5 * ((pred[sl] - targets[name]) ** 2).mean(-1).sum() for name, sl in st.slices.items()}
+        st.adam.step(sum(losses.values()))
+        return {name: float(loss.detach()) / (sl.stop - sl.start)
+                for (name, loss), sl in zip(losses.items(), st.slices.values())}
 
     def optimise(self, name: str, loss: torch.Tensor) -> None:
         """One Adam step of net ``name`` on ``loss`` (gradient norm clipped if configured).
@@ -328,15 +384,18 @@ class SACCore:
         self.experience.gradient_steps += 1
         return self.experience.gradient_steps % self.config.policy_delay == 0
 
-    def actor_step(self, obs: torch.Tensor, penalty: Callable[[torch.Tensor], torch.Tensor], scale: float = 1.0,
+    def actor_step(self, obs: torch.Tensor, penalty: Callable[[torch.Tensor, "CriticValues"], torch.Tensor],
+                   scale: float = 1.0,
                    bonus: Callable[[], torch.Tensor] | None = None) -> dict[str, float]:
         """One actor step on  scale · ( E[α·log π(ã|s) − min_i Q_i(s, ã) + penalty(ã)] − bonus ),
         ã ~ π(·|s) reparameterised, the critics held fixed; then the temperature and the polyak
-        targets. ``penalty(ã)`` is the per-state cost term (λ·Q_c, or WCSAC's CVaR term),
-        ``bonus()`` an optional reward-side scalar (BC-SAC's w·E_D[log π(a|s)])."""
+        targets. ``penalty(ã, values)`` is the per-state cost term (λ·Q_c from ``values``, the
+        joint critics at (s, ã), or WCSAC's CVaR term), ``bonus()`` an optional reward-side
+        scalar (BC-SAC's w·E_D[log π(a|s)])."""
         a, logp = self.sample_policy(obs)
-        q_pi = self.q(obs, a).min(0).values
-        pen = penalty(a)
+        values = self.critic_values(obs, a)
+        q_pi = values["q"].min(0).values
+        pen = penalty(a, values)
         bracket = (self.temperature.value * logp - q_pi + pen).mean()
         bc = bonus() if bonus is not None else None
         if bc is not None:
@@ -344,13 +403,23 @@ class SACCore:
         loss = scale * bracket
         self.optimise("policy", loss)  # gradients for the actor only: the critics stay as they are
         self.temperature.update(logp)
-        for target, source in self.targets.items():
-            polyak_update(self.nets[target], self.nets[source], self.config.tau)
+        self.update_targets()
         row = {"actor_loss": float(loss.detach()), "entropy": float(-logp.detach().mean()),
                "q_value": float(q_pi.detach().mean()), "penalty": float(pen.detach().mean())}
         if bc is not None:
             row["bc_term"] = float(bc.detach())
         return row
+
+    def update_targets(self) -> None:
+        """Polyak steps of every target network (stacked: the joint ones one tensor per layer)."""
+        st = self._stack
+        for target, source in self.targets.items():
+            if st is None or source not in st.slices:
+                polyak_update(self.nets[target], self.nets[source], self.config.tau)
+        if st is not None:
+            with torch.no_grad():
+                for t, s in zip(st.frozen.leaves, st.online.leaves):
+                    t.mul_(1.0 - self.config.tau).add_(s, alpha=self.config.tau)
 
     # ----------------------------------------------------------- persistence
     def state_dict(self) -> dict:
@@ -366,3 +435,31 @@ class SACCore:
         self.experience.load_state_dict(state["experience"])
         self.episodes.load_state_dict(state["episodes"])
         self.generator.set_state(state["generator"])
+
+
+class _Stacked:
+    """An open stacked block: the online and target stacks, their Adam, each name's members."""
+
+    def __init__(self, online: MLPStack, frozen: MLPStack, adam: StackedAdam, slices: dict[str, slice]):
+        self.online, self.frozen, self.adam, self.slices = online, frozen, adam, slices
+
+
+class CriticValues:
+    """The joint critics (or their targets) at (obs, actions), by name, each evaluated when
+    first asked for: all at once from the stack inside a stacked block, else module by module
+    in the order asked (the order the one-by-one path has always run them in)."""
+
+    def __init__(self, core: SACCore, obs: torch.Tensor, actions: torch.Tensor, target: bool):
+        self.core, self.obs, self.actions, self.target = core, obs, actions, target
+        self.values: dict[str, torch.Tensor] = {}
+
+    def __getitem__(self, name: str) -> torch.Tensor:
+        if name not in self.values:
+            st = self.core._stack
+            if st is None:
+                net = self.core.target(name) if self.target else self.core.nets[name]
+                self.values[name] = net(self.obs, self.actions)
+            else:
+                out = (st.frozen if self.target else st.online)(torch.cat([self.obs, self.actions], dim=-1))
+                self.values = {n: out[sl].squeeze(-1) for n, sl in st.slices.items()}
+        return self.values[name]

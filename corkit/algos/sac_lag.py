@@ -93,6 +93,10 @@ class SACLagConfig:
     policy_delay: int = 2               # actor/temperature/target steps every k critic steps
     cost_critics: int = 1               # 1, or 2 (a twin, pessimistic max)
     max_grad_norm: float = 0.0          # 0: no clipping
+    # the twin reward critics, the cost critics and their targets as one stacked network per
+    # update (corkit.algos.stacking): the same steps, ≈ a third fewer ops a step; runs written
+    # before it resume without (the last digits differ from the first step on)
+    stack_critics: bool = True
     cost_limit: float = 0.025           # per-step threshold d; episode budget d·T
     # "pid" (FSRL's PID Lagrangian, the default) or "log" (log-space Adam). The log-space Adam,
     # stepped once per finished episode, lagged and overshot: with episode cost 23 (under 25)
@@ -165,28 +169,29 @@ class SACLag:
             self.multiplier.update(cost, self.config.cost_limit * length)
             stats["cost_estimate"] = cost
         lam = self.multiplier.value
-        rows = [self.gradient_step(lam) for _ in range(due)]
+        with self.core.critic_block():
+            rows = [self.gradient_step(lam) for _ in range(due)]
         stats.update(mean_stats(rows, STEP_KEYS))
         stats.update(multiplier=lam, alpha=self.core.temperature.value)
         return stats
 
     def gradient_step(self, lam: float) -> dict[str, float]:
-        sac, c = self.core, self.config
-        b = sac.sample()
+        core, c = self.core, self.config
+        b = core.sample()
         obs, actions = b["obs"], b["actions"]
-        y, next_a = sac.reward_target(b)
+        y, _, next_values = core.reward_target(b)
         with torch.no_grad():
-            next_qc = sac.target("cost_q")(b["next_obs"], next_a).max(0).values
+            next_qc = next_values["cost_q"].max(0).values
             y_c = soft_bellman_target(b["costs"], b["terminated"], next_qc, torch.zeros_like(next_qc), c.gamma, 0.0)
-        row = {"value_loss": sac.fit_ensemble("q", obs, actions, y),
-               "cost_value_loss": sac.fit_ensemble("cost_q", obs, actions, y_c)}
-        if sac.actor_due():
-            def penalty(a: torch.Tensor) -> torch.Tensor:
-                qc = self.cost_q(obs, a).max(0).values
+        losses = core.fit_critics(obs, actions, {"q": y, "cost_q": y_c})
+        row = {"value_loss": losses["q"], "cost_value_loss": losses["cost_q"]}
+        if core.actor_due():
+            def penalty(a: torch.Tensor, values) -> torch.Tensor:
+                qc = values["cost_q"].max(0).values
                 row["cost_q_value"] = float(qc.detach().mean())
                 return lam * qc
 
-            row.update(sac.actor_step(obs, penalty, 1.0 / (1.0 + lam), self.imitation_term))
+            row.update(core.actor_step(obs, penalty, 1.0 / (1.0 + lam), self.imitation_term))
         return row
 
     def imitation_term(self) -> torch.Tensor | None:

@@ -168,6 +168,7 @@ class WCSACConfig:
     target_entropy_per_dim: float = -1.0
     policy_delay: int = 1
     max_grad_norm: float = 0.0
+    stack_critics: bool = True          # the twin reward critics stacked, as SAC-Lag's (corkit.algos.stacking)
     cost_limit: float = 0.025           # per-step threshold d
     risk: float = 1.0                   # CVaR level α ∈ (0, 1]; 1 = the mean (the reference's runs)
     num_quantiles: int = 20
@@ -216,9 +217,10 @@ class WCSAC(HoldsCore):  # collection, acting, the resume seam: its core's
         limit = self.limit
         multipliers = []
         rows = []
-        for _ in range(due):
-            multipliers.append(self.multiplier.value)
-            rows.append(self.gradient_step(limit))
+        with self.core.critic_block():
+            for _ in range(due):
+                multipliers.append(self.multiplier.value)
+                rows.append(self.gradient_step(limit))
         stats.update(mean_stats(rows, STEP_KEYS))
         stats.update(multiplier=float(np.mean(multipliers)) if multipliers else self.multiplier.value,
                      alpha=self.core.temperature.value, cost_limit_q=limit)
@@ -228,8 +230,8 @@ class WCSAC(HoldsCore):  # collection, acting, the resume seam: its core's
         sac, c = self.core, self.config
         g, n, b = sac.generator, c.num_quantiles, sac.sample()
         obs, actions, size = b["obs"], b["actions"], b["obs"].shape[0]
-        y, next_a = sac.reward_target(b)
-        row = {"value_loss": sac.fit_ensemble("q", obs, actions, y)}
+        y, next_a, _ = sac.reward_target(b)
+        row = {"value_loss": sac.fit_critics(obs, actions, {"q": y})["q"]}
 
         taus, _ = sample_fractions(size, n, g)
         next_taus, next_widths = sample_fractions(size, n, g)
@@ -246,7 +248,7 @@ class WCSAC(HoldsCore):  # collection, acting, the resume seam: its core's
         row.update(cost_value_loss=float(loss.detach()), cost_estimate=batch_cvar, damping=damping)
 
         if sac.actor_due():
-            def penalty(a: torch.Tensor) -> torch.Tensor:
+            def penalty(a: torch.Tensor, values) -> torch.Tensor:
                 return (beta - damping) * cvar(self.cost_z(obs, a, tail_taus), tail_widths)
 
             step = sac.actor_step(obs, penalty)

@@ -124,7 +124,7 @@ def test_actor_loss_is_the_lagrangian_divided_by_one_plus_lambda():
     with torch.no_grad():
         expected = (alpha * logp - sac.q(obs, a).min(0).values + lam * algo.cost_q(obs, a)[0]).mean() / (1 + lam)
     sac.generator.set_state(state)
-    row = sac.actor_step(obs, lambda act: lam * algo.cost_q(obs, act)[0], 1.0 / (1.0 + lam))
+    row = sac.actor_step(obs, lambda act, values: lam * values["cost_q"][0], 1.0 / (1.0 + lam))
     assert row["actor_loss"] == pytest.approx(float(expected), rel=1e-6)
     assert sac.temperature.value != alpha  # the temperature stepped too
 
