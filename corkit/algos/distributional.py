@@ -119,6 +119,52 @@ def quantile_loss(pred: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     return (total.sum() / (q.numel() * J)).to(torch.promote_types(pred.dtype, torch.float32))
 
 
+class PinballLoss:
+    """:func:`quantile_loss` against fixed targets, for a fit of many steps on them.
+
+    A critic fit takes ``value_epochs`` steps on one batch of targets; the loss above sorts
+    nothing but, each step, widens the targets to float64, takes their prefix sums, lays out
+    the fractions and differentiates the whole formula. Here the targets' part is done once, k
+    is found on the float32 values (the same k: float32 → float64 is exact and keeps order),
+    and autograd gets the gradient in closed form, (k − τ·J)/(n·J) with the operations its own
+    chain rule applies to the formula — the same value and gradient to the bit (tests)."""
+
+    def __init__(self, targets: torch.Tensor, n_values: int, n_quantiles: int):
+        y = targets.detach().contiguous()
+        self.y, self.J = y, y.shape[1]
+        self.prefix = torch.nn.functional.pad(torch.cumsum(y.double(), dim=1), (1, 0))  # S_0 … S_J
+        self.total = self.prefix[:, -1:]
+        B = y.shape[0]
+        self.tau = quantile_fractions(n_quantiles, torch.float64).expand(B, n_values // n_quantiles, n_quantiles
+                                                                        ).reshape(B, n_values)
+
+    def __call__(self, pred: torch.Tensor) -> torch.Tensor:
+        """``pred`` (B, …, M) as :func:`quantile_loss` takes it; the loss, differentiable."""
+        B, J = pred.shape[0], self.J
+        flat = pred.reshape(B, -1)
+        k = torch.searchsorted(self.y, flat.detach().contiguous())        # #{y_j < q}
+        q, kd = flat.detach().double(), k.double()
+        total = self.tau * (self.total - J * q) - (self.prefix.gather(1, k) - kd * q)
+        n = q.numel() * J
+        value = (total.sum() / n).to(torch.promote_types(pred.dtype, torch.float32))
+        g = 1.0 / n
+        return _WithGradient.apply(flat, value, (g * kd - (g * self.tau) * J).to(flat.dtype))
+
+
+class _WithGradient(torch.autograd.Function):
+    """``value``, whose gradient with respect to ``x`` is ``grad`` (given in forward)."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, value: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(grad)
+        return value.clone()
+
+    @staticmethod
+    def backward(ctx, upstream: torch.Tensor):
+        grad, = ctx.saved_tensors
+        return upstream.to(grad.dtype) * grad, None, None
+
+
 # ----------------------------------------------------------------------------- projection
 def project_quantiles(parts: Sequence[tuple[torch.Tensor, torch.Tensor | float]], n_out: int) -> torch.Tensor:
     """N = ``n_out`` quantiles at (j + ½)/N of a weighted mixture of sample sets.
@@ -291,13 +337,8 @@ def retrace_targets(rewards: torch.Tensor, values: torch.Tensor, next_values: to
                     dones: torch.Tensor, rhos: torch.Tensor, gamma: float, lam: float) -> torch.Tensor:
     """OffTRC's truncated-trace value targets G_t on segments (B, T)."""
     not_fail, not_done = 1.0 - fails.to(rewards.dtype), 1.0 - dones.to(rewards.dtype)
-    out = torch.empty_like(rewards)
-    delta = torch.zeros(rewards.shape[0], dtype=rewards.dtype)
-    for t in range(rewards.shape[1] - 1, -1, -1):
-        g = rewards[:, t] + gamma * not_fail[:, t] * next_values[:, t] + gamma * not_done[:, t] * delta
-        delta = lam * rhos[:, t] * (g - values[:, t])
-        out[:, t] = g
-    return out
+    head = rewards + gamma * not_fail * next_values  # the terms without δ, for every step at once
+    return _trace_backwards(head, gamma * not_done, lam * rhos, values)
 
 
 def retrace_variance_targets(costs: torch.Tensor, cost_values: torch.Tensor, next_cost_values: torch.Tensor,
@@ -306,11 +347,21 @@ def retrace_variance_targets(costs: torch.Tensor, cost_values: torch.Tensor, nex
     """OffTRC's targets H_t for the variance of the discounted cost sum (B, T); not clipped
     (the advantage is H − Var; the std critic fits √max(H, 0))."""
     not_fail, not_done = 1.0 - fails.to(costs.dtype), 1.0 - dones.to(costs.dtype)
-    out = torch.empty_like(costs)
-    delta = torch.zeros(costs.shape[0], dtype=costs.dtype)
-    for t in range(costs.shape[1] - 1, -1, -1):
-        h = ((costs[:, t] + gamma * not_fail[:, t] * next_cost_values[:, t]) ** 2 - cost_values[:, t] ** 2
-             + gamma**2 * not_fail[:, t] * next_var_values[:, t] + gamma**2 * not_done[:, t] * delta)
-        delta = lam * rhos[:, t] * (h - var_values[:, t])
-        out[:, t] = h
-    return out
+    head = ((costs + gamma * not_fail * next_cost_values) ** 2 - cost_values**2
+            + gamma**2 * not_fail * next_var_values)
+    return _trace_backwards(head, gamma**2 * not_done, lam * rhos, var_values)
+
+
+def _trace_backwards(head: torch.Tensor, carry: torch.Tensor, trace: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """out_t = head_t + carry_t·δ_{t+1}, δ_t = trace_t·(out_t − values_t), δ_T = 0, on (B, T).
+
+    Only these two lines depend on the step before, so only they run in the loop over time —
+    in numpy, whose ops on a few rows cost a tenth of torch's, with the same IEEE operations in
+    the same order as the loop over torch tensors (the same bits, tests)."""
+    h, c, r, v = (x.detach().numpy().T.copy() for x in (head, carry, trace, values))  # (T, B), rows contiguous
+    out = np.empty_like(h)
+    delta = np.zeros(h.shape[1], dtype=h.dtype)
+    for t in range(h.shape[0] - 1, -1, -1):
+        out[t] = h[t] + c[t] * delta
+        delta = r[t] * (out[t] - v[t])
+    return torch.from_numpy(out.T.copy())

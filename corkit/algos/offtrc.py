@@ -23,7 +23,7 @@ TRC's constrained step on replayed data. Per update (every ``n_steps`` collected
    ε + sqrt(K·ε) ≤ δ (= max_kl), i.e. ε = δ − (sqrt(K·(δ + K/4)) − K/2) (:func:`shrunk_max_kl`);
    the dual and the line search both use ε.
 4. **Critics.** ``value_epochs`` full-batch Adam steps each: ½(V − G)², ½(V_c − G_c)²,
-   ½(σ − sqrt(H⁺))².
+   ½(σ − sqrt(H⁺))² (with ``stack_critics`` all three as one stacked network a step).
 
 The policy is the tanh-Gaussian of :mod:`corkit.algos.squashed` (the reference: a Gaussian
 with a sigmoid mean in a [0, 1] box, clipped actions). Ratios and KLs of squashed Gaussians
@@ -150,14 +150,29 @@ class OffTRC(HoldsCore):  # collection, acting, the seam, phase times: its core'
         t1 = self.core.clock()
         stats = self.improve_policy(batch)
         t2 = self.core.clock()
-        obs = batch["obs"]
-        stats["value_loss"] = self.core.fit("value", lambda: 0.5 * ((self.value(obs) - batch["targets"]) ** 2).mean())
-        stats["cost_value_loss"] = self.core.fit(
-            "cost_value", lambda: 0.5 * ((self.cost_value(obs) - batch["cost_targets"]) ** 2).mean())
-        std_targets = batch["var_targets"].sqrt()
-        stats["cost_std_loss"] = self.core.fit("cost_std", lambda: 0.5 * ((self.cost_std(obs) - std_targets) ** 2).mean())
+        stats.update(self.fit_critics(batch))
         self.core.phase_s.update(targets_s=t1 - t0, policy_s=t2 - t1, critics_s=self.core.clock() - t2)
         return stats
+
+    def fit_critics(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """``value_epochs`` steps of ½(V − G)², ½(V_c − G_c)², ½(σ − √H⁺)² (stacked with
+        ``stack_critics``); each loss before the first step, by its metrics.csv name."""
+        obs = batch["obs"]
+        targets = {"value": batch["targets"], "cost_value": batch["cost_targets"],
+                   "cost_std": batch["var_targets"].sqrt()}
+
+        def loss(name: str, v: torch.Tensor) -> torch.Tensor:
+            return 0.5 * ((v - targets[name]) ** 2).mean()
+
+        def stacked_loss(name: str):  # (1, B, 1) from the stack; the ValueNet's head on it
+            positive = self.nets[name].positive
+            return lambda out: loss(name, nn.functional.softplus(out[0, :, 0]) if positive else out[0, :, 0])
+
+        first = self.core.fit_stacked(obs, {name: ([self.nets[name].net], stacked_loss(name)) for name in targets})
+        if first is None:
+            first = {name: self.core.fit(name, lambda name=name: loss(name, self.nets[name](obs))) for name in targets}
+        return {"value_loss": first["value"], "cost_value_loss": first["cost_value"],
+                "cost_std_loss": first["cost_std"]}
 
     def improve_policy(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         c = self.config

@@ -10,7 +10,10 @@ Per update (every ``n_steps`` collected steps, after ``warmup_steps`` of random 
    to N = 50 quantiles (:func:`corkit.algos.distributional.distributional_lambda_targets`),
    for the reward and the cost critic in one batched backward pass.
 3. **Critics.** ``value_epochs`` (20) full-batch Adam steps of each quantile critic
-   (2 × 25 quantiles over (s, a), no target networks) on the pinball loss.
+   (2 × 25 quantiles over (s, a), no target networks) on the pinball loss; with
+   ``stack_critics`` the four MLPs of both critics take each step as one stacked network
+   (:meth:`corkit.algos.squashed.SquashedCore.fit_stacked`), each with its own loss, clipping
+   and Adam.
 4. **Policy.** A tanh-Gaussian, moved by one closed-form trust-region step with a fixed
    reparameterisation noise ε (drawn once per update, kept through the line search):
 
@@ -40,7 +43,7 @@ import numpy as np
 import torch
 
 from corkit.algos.buffers import Rollout
-from corkit.algos.distributional import (QuantileCritics, distributional_lambda_targets, quantile_loss,
+from corkit.algos.distributional import (PinballLoss, QuantileCritics, distributional_lambda_targets,
                                          truncated_ratios)
 from corkit.algos.nets import gaussian_kl
 from corkit.algos.offpolicy import HoldsCore, require
@@ -168,16 +171,29 @@ class SDAC(HoldsCore):  # collection, acting, the seam, phase times: its core's
         batch = self.targets()
         t1 = self.core.clock()
         obs, actions = batch["obs"], batch["actions"]
-        value_loss = self.core.fit("reward_critic",
-                              lambda: quantile_loss(self.reward_critic(obs, actions), batch["reward_targets"]))
-        cost_value_loss = self.core.fit("cost_critic",
-                                   lambda: quantile_loss(self.cost_critic(obs, actions), batch["cost_targets"]))
+        value_loss, cost_value_loss = self.fit_critics(obs, actions, batch)
         t2 = self.core.clock()
         stats = self.improve_policy(obs)
         t3 = self.core.clock()
         stats.update(value_loss=value_loss, cost_value_loss=cost_value_loss)
         self.core.phase_s.update(targets_s=t1 - t0, critics_s=t2 - t1, policy_s=t3 - t2)
         return stats
+
+    def fit_critics(self, obs: torch.Tensor, actions: torch.Tensor, batch: dict[str, torch.Tensor]
+                    ) -> tuple[float, float]:
+        """``value_epochs`` pinball-loss steps of the reward and the cost critic (stacked with
+        ``stack_critics``); their losses before the first."""
+        c = self.config
+        losses = {name: PinballLoss(batch[key], c.n_critics * c.n_quantiles, c.n_quantiles)
+                  for name, key in (("reward_critic", "reward_targets"), ("cost_critic", "cost_targets"))}
+        # the stack's outputs are (critic, state, quantile); the loss reads (state, critic, quantile)
+        stacked = self.core.fit_stacked(torch.cat([obs, actions], dim=-1), {
+            name: (list(self.nets[name].critics), lambda out, loss=loss: loss(out.transpose(0, 1)))
+            for name, loss in losses.items()})
+        if stacked is not None:
+            return stacked["reward_critic"], stacked["cost_critic"]
+        return tuple(self.core.fit(name, lambda name=name, loss=loss: loss(self.nets[name](obs, actions)))
+                     for name, loss in losses.items())
 
     def improve_policy(self, obs: torch.Tensor) -> dict[str, float]:
         c = self.config

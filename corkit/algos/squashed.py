@@ -43,6 +43,7 @@ from corkit.algos.imitation import Demonstrations, log_likelihood, squash_log_de
 from corkit.algos.contract import PHASES
 from corkit.algos.nets import ObsNormalizer, gaussian_kl, load_modules_state, mlp, modules_state
 from corkit.algos.offpolicy import Experience, check_common, check_hidden_sizes, clipped_step, make_generator, require
+from corkit.algos.stacking import MLPStack, StackedAdam, stackable
 from corkit.errors import CorkitError
 
 LOG_STD_MIN, LOG_STD_MAX = -4.0, 2.0
@@ -152,6 +153,9 @@ class SquashedTrustRegionConfig:
     critic_lr: float = 3e-4
     value_epochs: int = 20          # full-batch critic steps per update
     bf16_critics: bool = False      # critic fitting under bfloat16 autocast (≈2.6× faster on AMX CPUs)
+    # the critics in one stacked step per epoch (corkit.algos.stacking): the same steps, fewer
+    # ops; runs written before it resume without (the last digits differ from the first step on)
+    stack_critics: bool = True
     fisher_subsample: int = 1       # Fisher-vector products on every k-th state (1: all, the reference)
     max_grad_norm: float = 1.0      # critic gradient clipping; 0 = none
     max_kl: float = 0.001
@@ -313,13 +317,54 @@ class SquashedCore:
         for epoch in range(c.value_epochs):
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=c.bf16_critics):
                 loss = loss_fn()
-            value = float(loss.detach())
-            if not math.isfinite(value):
-                raise CorkitError(f"{self.name}: NaN/inf in the {name} loss (update {self.updates + 1}, epoch "
-                                  f"{epoch + 1}); training stopped — lower critic_lr or check the rewards")
+            value = self._checked(name, loss, epoch)
             first = value if epoch == 0 else first
             clipped_step(opt, net.parameters(), loss, c.max_grad_norm)
         return first
+
+    def fit_stacked(self, x: torch.Tensor, critics: dict[str, tuple[Sequence[nn.Sequential], Callable]]
+                    ) -> dict[str, float] | None:
+        """:meth:`fit` of several critics at once (``stack_critics``): ``critics`` maps each name
+        to its MLPs and the loss of their stacked outputs ((n, B, out) on the shared input
+        ``x``); ``value_epochs`` steps of all of them as one stack, each with its own loss,
+        clipping and Adam (:mod:`corkit.algos.stacking`). The loss of each before the first
+        step, or None when they cannot be stacked (the caller then fits them one by one)."""
+        c = self.config
+        members = [m for nets, _ in critics.values() for m in nets]
+        groups, start = [], 0
+        for name, (nets, _) in critics.items():
+            groups.append((self.optimizers[name], range(start, start + len(nets))))
+            start += len(nets)
+        if not (c.stack_critics and len(members) > 1 and stackable(members)
+                and StackedAdam.compatible(members, groups)):
+            return None
+        stack = MLPStack(members)
+        stack.open()
+        adam = StackedAdam(stack, groups, c.max_grad_norm)
+        first: dict[str, float] = {}
+        try:
+            for epoch in range(c.value_epochs):
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=c.bf16_critics):
+                    out = stack(x)
+                    losses = {name: loss_fn(out[idx.start:idx.stop])
+                              for (name, (_, loss_fn)), (_, idx) in zip(critics.items(), groups)}
+                for name, loss in losses.items():
+                    value = self._checked(name, loss, epoch)
+                    if epoch == 0:
+                        first[name] = value
+                adam.step(sum(losses.values()))
+        finally:
+            adam.close()
+            stack.close()
+        return first
+
+    def _checked(self, name: str, loss: torch.Tensor, epoch: int) -> float:
+        """The loss's value; a non-finite one stops training with a CorkitError."""
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise CorkitError(f"{self.name}: NaN/inf in the {name} loss (update {self.updates + 1}, epoch "
+                              f"{epoch + 1}); training stopped — lower critic_lr or check the rewards")
+        return value
 
     def policy_step(self, surrogates, max_kl: float, accept_kl: float, obs: torch.Tensor, old_mean: torch.Tensor,
                     old_std: torch.Tensor) -> dict[str, float]:

@@ -343,3 +343,66 @@ def test_segments_joined_along_time_with_a_cut_at_each_seam_equal_separate_calls
     out = D.distributional_lambda_targets(*joined, 0.99, 0.97, 50)
     assert torch.equal(out[:, :40], D.distributional_lambda_targets(*a, 0.99, 0.97, 50))
     assert torch.equal(out[:, 40:], D.distributional_lambda_targets(*b, 0.99, 0.97, 50))
+
+
+def stepwise_retrace(rewards, values, next_values, fails, dones, rhos, gamma, lam):
+    """retrace_targets as corkit ran it before its loop moved to numpy (verbatim)."""
+    not_fail, not_done = 1.0 - fails.to(rewards.dtype), 1.0 - dones.to(rewards.dtype)
+    out = torch.empty_like(rewards)
+    delta = torch.zeros(rewards.shape[0], dtype=rewards.dtype)
+    for t in range(rewards.shape[1] - 1, -1, -1):
+        g = rewards[:, t] + gamma * not_fail[:, t] * next_values[:, t] + gamma * not_done[:, t] * delta
+        delta = lam * rhos[:, t] * (g - values[:, t])
+        out[:, t] = g
+    return out
+
+
+def stepwise_variance(costs, cost_values, next_cost_values, var_values, next_var_values, fails, dones, rhos, gamma,
+                      lam):
+    """retrace_variance_targets as corkit ran it before (verbatim)."""
+    not_fail, not_done = 1.0 - fails.to(costs.dtype), 1.0 - dones.to(costs.dtype)
+    out = torch.empty_like(costs)
+    delta = torch.zeros(costs.shape[0], dtype=costs.dtype)
+    for t in range(costs.shape[1] - 1, -1, -1):
+        h = ((costs[:, t] + gamma * not_fail[:, t] * next_cost_values[:, t]) ** 2 - cost_values[:, t] ** 2
+             + gamma**2 * not_fail[:, t] * next_var_values[:, t] + gamma**2 * not_done[:, t] * delta)
+        delta = lam * rhos[:, t] * (h - var_values[:, t])
+        out[:, t] = h
+    return out
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_retrace_targets_are_the_stepwise_loops_bits(dtype):
+    g = torch.Generator().manual_seed(5)
+    B, T = 10, 400
+    r, v, nv, var, nvar = (torch.randn(B, T, generator=g, dtype=dtype) for _ in range(5))
+    var, nvar = var**2, nvar**2
+    d = torch.rand(B, T, generator=g) < 0.02
+    f = d & (torch.rand(B, T, generator=g) < 0.5)
+    rho = torch.rand(B, T, generator=g, dtype=dtype)
+    assert torch.equal(D.retrace_targets(r, v, nv, f, d, rho, 0.99, 0.97), stepwise_retrace(r, v, nv, f, d, rho, 0.99, 0.97))
+    assert torch.equal(D.retrace_variance_targets(r, v, nv, var, nvar, f, d, rho, 0.99, 0.97),
+                       stepwise_variance(r, v, nv, var, nvar, f, d, rho, 0.99, 0.97))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_pinball_loss_is_the_quantile_loss_to_the_bit_in_value_and_gradient(dtype):
+    g = torch.Generator().manual_seed(3)
+    pred = torch.randn(300, 2, 25, generator=g, dtype=dtype, requires_grad=True)
+    targets = torch.randn(300, 50, generator=g) * 2
+    targets[:4, :10] = pred.detach()[:4, 0, :10].float()  # exact ties
+    targets = torch.sort(targets, dim=1).values
+    loss = D.PinballLoss(targets, 50, 25)
+    for step in range(3):  # the same object serves every step of a fit
+        with torch.no_grad():
+            pred.add_(0.1 * step)
+        slow, fast = D.quantile_loss(pred, targets), loss(pred)
+        g_slow, = torch.autograd.grad(slow, pred)
+        g_fast, = torch.autograd.grad(fast, pred)
+        assert fast.dtype == slow.dtype and torch.equal(fast, slow) and torch.equal(g_fast, g_slow)
+    # a view of another layout (the stack's (critic, state, quantile) outputs transposed)
+    out = pred.detach().transpose(0, 1).contiguous().requires_grad_()
+    fast = loss(out.transpose(0, 1))
+    g_fast, = torch.autograd.grad(fast, out)
+    g_slow, = torch.autograd.grad(D.quantile_loss(pred, targets), pred)
+    assert torch.equal(g_fast.transpose(0, 1), g_slow)

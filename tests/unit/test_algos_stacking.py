@@ -161,3 +161,60 @@ def test_runs_written_before_stacked_critics_resume_without_them(tmp_path):
         cfg = TrainConfig(algo=name, env_id="toy-cmdp", steps=100, out=str(tmp_path),
                           algo_overrides=_with_legacy_defaults(name, {}))
         assert algo_config(cfg, 0.25).stack_critics is False
+
+
+# ----------------------------------------------------------------------------- the trust-region family
+TR_TINY = dict(n_steps=100, batch_size=300, replay_size=1000, warmup_steps=200, hidden_sizes=(16, 16),
+               value_epochs=3, cost_limit=0.25)
+
+
+def tr_trained(name, stack, updates=6):
+    from test_algos_sdac import ToyCollector as SegmentCollector
+
+    torch.manual_seed(0)
+    cls = algos.get(name)
+    cfg = {**TR_TINY, "stack_critics": stack}
+    if name == "sdac":
+        cfg.update(n_quantiles=5, n_target_quantiles=10)
+    algo = cls(2, 1, cls.Config(**cfg))
+    col = SegmentCollector(num_envs=3, seed=1)
+    return algo, [algo.update(col.collect(algo, 50)) for _ in range(updates)]
+
+
+@pytest.mark.parametrize("name", ["sdac", "offtrc"])
+def test_stacked_fits_of_the_trust_region_family_take_the_one_by_one_steps(name, monkeypatch):
+    calls = []
+    from corkit.algos import squashed
+
+    fit_stacked = squashed.SquashedCore.fit_stacked
+    monkeypatch.setattr(squashed.SquashedCore, "fit_stacked",
+                        lambda self, x, critics: _record(calls, fit_stacked, self, x, critics))
+    fast, fast_stats = tr_trained(name, True)
+    assert calls and all(calls)  # every update took the stacked path
+    slow, slow_stats = tr_trained(name, False)
+    pf, ps = all_params(fast), all_params(slow)
+    for k in pf:
+        torch.testing.assert_close(pf[k], ps[k], rtol=1e-4, atol=1e-5, msg=k)
+    for a, b in zip(fast_stats[1:], slow_stats[1:]):
+        for k in ("value_loss", "cost_value_loss", "kl", "objective"):
+            assert a[k] == pytest.approx(b[k], rel=1e-3, abs=1e-6), k
+    assert fast.state_dict()["optimizers"].keys() == slow.state_dict()["optimizers"].keys()
+
+
+def _record(calls, fit_stacked, self, x, critics):
+    out = fit_stacked(self, x, critics)
+    calls.append(out is not None)
+    return out
+
+
+def test_a_nan_in_a_stacked_critic_names_that_critic():
+    from corkit.errors import CorkitError
+    from test_algos_sdac import ToyCollector as SegmentCollector
+
+    torch.manual_seed(0)
+    cls = algos.get("sdac")
+    algo = cls(2, 1, cls.Config(**{**TR_TINY, "warmup_steps": 0, "n_quantiles": 5, "n_target_quantiles": 10}))
+    with torch.no_grad():
+        algo.cost_critic.critics[1][0].weight[0, 0] = math.nan
+    with pytest.raises(CorkitError, match="NaN/inf in the cost_critic loss"):
+        algo.update(SegmentCollector().collect(algo, 50))
