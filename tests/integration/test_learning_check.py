@@ -95,7 +95,7 @@ def test_result_3_trains_trc_at_the_tighter_threshold_beside_result_1(checked):
     assert "cost_limit = 0.0204" in (root / "d0204" / "trc-s0" / "config.toml").read_text()
     assert "n_steps = 400" in (root / "n20k" / "trc-s0" / "config.toml").read_text()
     labels = sorted(_rows(_section((root / "learning_check.md").read_text(), "report-d0204")))
-    assert labels == sorted(["TRC cost_limit=0.0204", "TRC cost_limit=0.25", "TRC+CoR cost_limit=0.25"])
+    assert labels == sorted(["TRC d=0.0204", "TRC d=0.25", "TRC+CoR d=0.25"])  # the report labels a cost limit d=
 
 
 def test_a_second_run_reuses_everything(checked):
