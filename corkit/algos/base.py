@@ -71,13 +71,14 @@ class OnPolicyAlgorithm:
     name = "base"
     accepts_demonstrations = False
 
-    def __init__(self, obs_dim: int, act_dim: int, config: OnPolicyConfig):
+    def __init__(self, obs_dim: int, act_dim: int, config: OnPolicyConfig, device: torch.device | str = "cpu"):
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), config
+        self.device = torch.device(device)  # the networks' and the update's (rollouts act on the CPU)
         c = config
         self.policy = GaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init,
-                                     c.mean_activation)
-        self.normalizer = ObsNormalizer(obs_dim, enabled=c.normalize_obs)
-        self.value = ValueNet(obs_dim, c.hidden_sizes, c.activation)
+                                     c.mean_activation).to(self.device)
+        self.normalizer = ObsNormalizer(obs_dim, enabled=c.normalize_obs).to(self.device)
+        self.value = ValueNet(obs_dim, c.hidden_sizes, c.activation).to(self.device)
         self.nets: dict[str, torch.nn.Module] = {"policy": self.policy, "normalizer": self.normalizer,
                                                  "value": self.value}
         self.optimizers: dict[str, torch.optim.Optimizer] = {
@@ -91,9 +92,9 @@ class OnPolicyAlgorithm:
         unclipped samples (the trainer clips and rescales them to the env's bounds)."""
         x = torch.as_tensor(np.asarray(obs, np.float32))
         single = x.ndim == 1
-        mean, std = self.policy(self.normalizer(x.reshape(-1, self.obs_dim)))
-        a = mean if deterministic else mean + std * torch.randn_like(mean)
-        a = a.numpy()
+        mean, std = self.policy(self.normalizer(x.reshape(-1, self.obs_dim).to(self.device)))
+        a = mean if deterministic else mean + std * torch.randn(mean.shape).to(mean.device)  # CPU draws
+        a = a.cpu().numpy()
         return a[0] if single else a
 
     def rollout_policy(self) -> Callable[[np.ndarray], tuple[np.ndarray, None]]:
@@ -110,14 +111,18 @@ class OnPolicyAlgorithm:
     # ------------------------------------------------------------- estimation
     def add_critic(self, name: str, positive: bool = False) -> ValueNet:
         c = self.config
-        net = ValueNet(self.obs_dim, c.hidden_sizes, c.activation, positive=positive)
+        net = ValueNet(self.obs_dim, c.hidden_sizes, c.activation, positive=positive).to(self.device)
         self.nets[name] = net
         self.optimizers[name] = torch.optim.Adam(net.parameters(), lr=c.critic_lr)
         return net
 
+    def tensor(self, x) -> torch.Tensor:
+        """``x`` (numbers, numpy) as a float32 tensor on the algorithm's device."""
+        return torch.as_tensor(x, dtype=torch.float32, device=self.device)
+
     def tensors(self, batch: Rollout) -> dict[str, torch.Tensor]:
         """Normalised flat observations (this iteration's frozen statistics) and actions."""
-        t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+        t = self.tensor
         with torch.no_grad():
             obs = self.normalizer(t(batch.flat("obs")))
             next_obs = self.normalizer(t(batch.flat("next_obs")))
@@ -127,7 +132,7 @@ class OnPolicyAlgorithm:
     def values(self, net: torch.nn.Module, obs: torch.Tensor, next_obs: torch.Tensor,
                shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
         n = obs.shape[0]
-        v = net(torch.cat([obs, next_obs])).double().numpy()
+        v = net(torch.cat([obs, next_obs])).double().cpu().numpy()
         return v[:n].reshape(shape), v[n:].reshape(shape)
 
     def advantages(self, net: torch.nn.Module, signal: np.ndarray, data: dict, batch: Rollout
@@ -151,7 +156,7 @@ class OnPolicyAlgorithm:
         names = list(targets)
         first = critics.fit_critics(
             [(self.nets[k], self.optimizers[k]) for k in names], obs,
-            [torch.as_tensor(targets[k], dtype=torch.float32) for k in names],
+            [self.tensor(targets[k]) for k in names],
             critics.CriticFit(c.value_epochs if epochs is None else epochs, c.value_sample, c.value_minibatch,
                               c.max_grad_norm, c.stack_critics))
         self._phase_s["critics_s"] += time.perf_counter() - start
@@ -168,7 +173,7 @@ class OnPolicyAlgorithm:
 
     def finish_update(self, batch: Rollout) -> None:
         """Fold this iteration's raw observations into the normaliser (used from the next one)."""
-        self.normalizer.update(torch.as_tensor(batch.flat("obs")))
+        self.normalizer.update(torch.as_tensor(batch.flat("obs")).to(self.device))
 
     # --------------------------------------------------------- trust region
     def trust_region_step(self, obs: torch.Tensor, actions: torch.Tensor, adv: torch.Tensor,

@@ -46,13 +46,13 @@ class BCSAC(SACLag):
     name = "bc-sac"
     Config = BCSACConfig
 
-    def __init__(self, obs_dim: int, act_dim: int, config: BCSACConfig):
-        super().__init__(obs_dim, act_dim, config)
+    def __init__(self, obs_dim: int, act_dim: int, config: BCSACConfig, device: torch.device | str = "cpu"):
+        super().__init__(obs_dim, act_dim, config, device)
         self.demos: Demonstrations | None = None
 
     def set_demonstrations(self, states: np.ndarray, actions: np.ndarray, weight: float) -> None:
         """Expert (state, action) pairs, actions in [−1, 1]; ``weight`` is w ≥ 0."""
-        self.demos = Demonstrations(states, actions, weight, self.obs_dim, self.act_dim)
+        self.demos = Demonstrations(states, actions, weight, self.obs_dim, self.act_dim, self.core.device)
 
     def update(self, rollout: Rollout) -> dict[str, float]:
         if self.demos is None:

@@ -4,7 +4,12 @@ Every class :func:`corkit.algos.get` returns implements :class:`Algorithm` (a st
 ``Protocol``: no base class to inherit; ``tests/unit/test_algos_contract.py`` checks every
 registered algorithm against it). The trainer (:mod:`corkit.training`) calls exactly these:
 
-* ``Algo(obs_dim, act_dim, config)`` with the class's ``Config`` dataclass;
+* ``Algo(obs_dim, act_dim, config, device=…)`` with the class's ``Config`` dataclass and the
+  torch device of the updates (``corkit train --device``; ``"cpu"`` by default): networks,
+  optimisers and the replay live there, rollouts act on the CPU (``rollout_policy`` hands out
+  a function over CPU copies where the device is another), random draws come from CPU
+  generators (a run draws the same numbers on every device), and ``state_dict`` may hold
+  tensors of that device (the trainer saves checkpoints as CPU tensors);
 * ``rollout_policy()`` once per rollout → ``policy(obs (N, obs_dim)) -> (actions (N, act_dim),
   extras | None)``: the collection actions (box [−1, 1], unclipped samples for the Gaussian
   family) and what the algorithm wants stored beside each (an off-policy learner's pre-tanh

@@ -25,8 +25,8 @@ class CPO(OnPolicyAlgorithm):
     name = "cpo"
     Config = CPOConfig
 
-    def __init__(self, obs_dim: int, act_dim: int, config: CPOConfig):
-        super().__init__(obs_dim, act_dim, config)
+    def __init__(self, obs_dim: int, act_dim: int, config: CPOConfig, device: torch.device | str = "cpu"):
+        super().__init__(obs_dim, act_dim, config, device)
         self.cost_value = self.add_critic("cost_value")
 
     def update(self, batch: Rollout) -> dict[str, float]:
@@ -34,14 +34,14 @@ class CPO(OnPolicyAlgorithm):
         data = self.tensors(batch)
         adv, targets = self.advantages(self.value, batch.rewards, data, batch)
         cost_adv, cost_targets = self.advantages(self.cost_value, batch.costs, data, batch)
-        cost_adv_t = torch.as_tensor(cost_adv - cost_adv.mean(), dtype=torch.float32)
+        cost_adv_t = self.tensor(cost_adv - cost_adv.mean())
         cost_mean = float(batch.costs.mean()) / (1.0 - gamma)
 
         def cost_surrogate(ratio: torch.Tensor) -> torch.Tensor:
             return cost_mean + (ratio * cost_adv_t).mean() / (1.0 - gamma)
 
         stats = self.trust_region_step(data["obs"], data["actions"],
-                                       torch.as_tensor(standardize(adv), dtype=torch.float32), cost_surrogate)
+                                       self.tensor(standardize(adv)), cost_surrogate)
         stats["multiplier"] = stats["nu"]
         stats["cost_estimate"] = cost_mean
         losses = self.fit_critics(data["obs"], {"value": targets, "cost_value": cost_targets})

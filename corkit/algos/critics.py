@@ -76,6 +76,7 @@ def _index_plan(n: int, fit: CriticFit) -> list[torch.Tensor | None]:
 def _fit_one(net: ValueNet, opt: torch.optim.Optimizer, obs: torch.Tensor, y: torch.Tensor,
              plan: list[torch.Tensor | None], max_grad_norm: float) -> None:
     for rows in plan:
+        rows = None if rows is None else rows.to(obs.device)  # drawn on the CPU (the run's draws on any device)
         x, y_rows = (obs, y) if rows is None else (obs.index_select(0, rows), y.index_select(0, rows))
         loss = 0.5 * ((net(x) - y_rows) ** 2).mean()
         opt.zero_grad()
@@ -146,6 +147,7 @@ def _fit_stacked(critics: Sequence[tuple[ValueNet, torch.optim.Adam]], obs: torc
         if rows[0] is None:
             x, y_rows = whole, ys
         else:
+            rows = [r.to(obs.device) for r in rows]  # drawn on the CPU
             x = torch.stack([obs.index_select(0, r) for r in rows])
             y_rows = [y.index_select(0, r) for y, r in zip(ys, rows)]
         h = x

@@ -68,9 +68,10 @@ from torch import nn
 from corkit.algos.nets import mlp
 
 
-def quantile_fractions(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+def quantile_fractions(n: int, dtype: torch.dtype = torch.float32, device: torch.device | str | None = None
+                       ) -> torch.Tensor:
     """τ_m = (m + ½)/n, m = 0 … n−1."""
-    return (torch.arange(n, dtype=dtype) + 0.5) / n
+    return (torch.arange(n, dtype=dtype, device=device) + 0.5) / n
 
 
 def truncated_ratios(logp_pi: torch.Tensor, logp_mu: torch.Tensor, clip: float) -> torch.Tensor:
@@ -109,7 +110,7 @@ def quantile_loss(pred: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     Equals ``mean(δ·(τ − 1[δ < 0]))`` over δ = y_j − q_m (see the module docstring).
     """
     B, M, J = pred.shape[0], pred.shape[-1], targets.shape[-1]
-    tau = quantile_fractions(M, torch.float64).expand(pred.shape).reshape(B, -1)
+    tau = quantile_fractions(M, torch.float64, pred.device).expand(pred.shape).reshape(B, -1)
     q = pred.reshape(B, -1).double()
     y = targets.detach().double().contiguous()
     prefix = torch.nn.functional.pad(torch.cumsum(y, dim=1), (1, 0))       # S_0 … S_J
@@ -135,8 +136,8 @@ class PinballLoss:
         self.prefix = torch.nn.functional.pad(torch.cumsum(y.double(), dim=1), (1, 0))  # S_0 … S_J
         self.total = self.prefix[:, -1:]
         B = y.shape[0]
-        self.tau = quantile_fractions(n_quantiles, torch.float64).expand(B, n_values // n_quantiles, n_quantiles
-                                                                        ).reshape(B, n_values)
+        self.tau = quantile_fractions(n_quantiles, torch.float64, y.device).expand(
+            B, n_values // n_quantiles, n_quantiles).reshape(B, n_values)
 
     def __call__(self, pred: torch.Tensor) -> torch.Tensor:
         """``pred`` (B, …, M) as :func:`quantile_loss` takes it; the loss, differentiable."""
@@ -174,7 +175,7 @@ def project_quantiles(parts: Sequence[tuple[torch.Tensor, torch.Tensor | float]]
     """
     B = parts[0][0].shape[0]
     atoms = torch.cat([a for a, _ in parts], dim=1)
-    weights = [torch.as_tensor(w, dtype=torch.float64).expand(B) for _, w in parts]
+    weights = [torch.as_tensor(w, dtype=torch.float64, device=atoms.device).expand(B) for _, w in parts]
     total = torch.stack(weights).sum(0)
     mass = torch.cat([(w / (total * a.shape[1]))[:, None].expand(B, a.shape[1]) for (a, _), w in zip(parts, weights)],
                      dim=1)
@@ -184,7 +185,7 @@ def project_quantiles(parts: Sequence[tuple[torch.Tensor, torch.Tensor | float]]
     atoms, mass = atoms.gather(1, order), mass.gather(1, order)
     mid = torch.cumsum(mass, dim=1) - 0.5 * mass  # dead atoms sit at ≈ 1, beyond every τ_j < 1
     last = live.sum(1, keepdim=True) - 1
-    tau = quantile_fractions(n_out, torch.float64).expand(B, n_out).contiguous()
+    tau = quantile_fractions(n_out, torch.float64, atoms.device).expand(B, n_out).contiguous()
     idx = torch.searchsorted(mid.contiguous(), tau, right=True)             # #{p_k ≤ τ}
     lo = (idx - 1).clamp(min=0)
     hi = torch.minimum(idx, last)
@@ -220,7 +221,12 @@ def distributional_lambda_targets(rewards: torch.Tensor, next_quantiles: torch.T
       case) needs no dead-atom handling, and its projection (:func:`_project_live`) is
       :func:`project_quantiles`' with the same operations in the same order; other steps
       (λ = 1, ρ = 0) go through :func:`project_quantiles` itself.
+
+    The loop runs on the CPU whatever the inputs' device (an accelerator would launch its
+    ≈ 30 small kernels a step no faster); the result goes back to that device.
     """
+    device = rewards.device
+    rewards, next_quantiles, fails, dones, rhos = (x.cpu() for x in (rewards, next_quantiles, fails, dones, rhos))
     B, T = rewards.shape
     K = next_quantiles.shape[-1]
     scale = gamma * (1.0 - fails.to(rewards.dtype))                        # γ(1 − fail_t)
@@ -261,7 +267,7 @@ def distributional_lambda_targets(rewards: torch.Tensor, next_quantiles: torch.T
     out = torch.empty(B * T, n_out, dtype=rewards.dtype)
     valid = torch.from_numpy(lanes.valid)
     out[index[valid]] = padded[valid].to(rewards.dtype)
-    return out.reshape(B, T, n_out)
+    return out.reshape(B, T, n_out).to(device)
 
 
 class _Lanes:
@@ -358,10 +364,10 @@ def _trace_backwards(head: torch.Tensor, carry: torch.Tensor, trace: torch.Tenso
     Only these two lines depend on the step before, so only they run in the loop over time —
     in numpy, whose ops on a few rows cost a tenth of torch's, with the same IEEE operations in
     the same order as the loop over torch tensors (the same bits, tests)."""
-    h, c, r, v = (x.detach().numpy().T.copy() for x in (head, carry, trace, values))  # (T, B), rows contiguous
+    h, c, r, v = (x.detach().cpu().numpy().T.copy() for x in (head, carry, trace, values))  # (T, B), rows contiguous
     out = np.empty_like(h)
     delta = np.zeros(h.shape[1], dtype=h.dtype)
     for t in range(h.shape[0] - 1, -1, -1):
         out[t] = h[t] + c[t] * delta
         delta = r[t] * (out[t] - v[t])
-    return torch.from_numpy(out.T.copy())
+    return torch.from_numpy(out.T.copy()).to(head.device)

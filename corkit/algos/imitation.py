@@ -55,7 +55,8 @@ class Demonstrations:
     dataset's env actions back with the task's bounds).
     """
 
-    def __init__(self, states: np.ndarray, actions: np.ndarray, weight: float, obs_dim: int, act_dim: int):
+    def __init__(self, states: np.ndarray, actions: np.ndarray, weight: float, obs_dim: int, act_dim: int,
+                 device: torch.device | str = "cpu"):
         states, actions = np.asarray(states), np.asarray(actions)
         if states.ndim != 2 or states.shape[1] != obs_dim:
             raise CorkitError(f"demonstration states are shaped {states.shape}, the policy needs (N, {obs_dim}); "
@@ -70,8 +71,8 @@ class Demonstrations:
             raise CorkitError("demonstrations hold NaN/inf states or actions; re-export the dataset")
         if not (math.isfinite(weight) and weight >= 0):
             raise CorkitError(f"--bc-weight must be a finite number ≥ 0 (got {weight})")
-        self.states = torch.as_tensor(states, dtype=torch.float32)
-        self.actions = torch.as_tensor(actions, dtype=torch.float32).clamp(-1.0, 1.0)
+        self.states = torch.as_tensor(states, dtype=torch.float32).to(device)
+        self.actions = torch.as_tensor(actions, dtype=torch.float32).clamp(-1.0, 1.0).to(device)
         self.weight = float(weight)
 
     def __len__(self) -> int:
@@ -83,5 +84,5 @@ class Demonstrations:
         ``batch_size`` ≥ their number)."""
         if batch_size >= len(self):
             return self.states, self.actions
-        idx = torch.randint(0, len(self), (int(batch_size),), generator=generator)
+        idx = torch.randint(0, len(self), (int(batch_size),), generator=generator).to(self.states.device)
         return self.states[idx], self.actions[idx]

@@ -187,16 +187,16 @@ class RolloutActor:
             self.obs_dim = policy.obs_dim
             self.layers: list = []
             for m in policy.mean_net:
-                if isinstance(m, nn.Linear):
-                    self.layers.append((m.weight.detach(), m.bias.detach()))
+                if isinstance(m, nn.Linear):  # CPU copies when training runs elsewhere (rollouts act here)
+                    self.layers.append((m.weight.detach().cpu(), m.bias.detach().cpu()))
                 else:
                     self.layers.append(_FAST_ACTIVATIONS.get(type(m), m))
             self.squash = policy.squash
-            self.std = torch.exp(policy.log_std.detach().clamp(-20.0, 2.0)).numpy().copy()
+            self.std = torch.exp(policy.log_std.detach().clamp(-20.0, 2.0)).cpu().numpy().copy()
             self.normalize = normalizer.enabled and float(normalizer.count) != 0.0
             if self.normalize:
-                self.mean = normalizer.mean.numpy().copy()
-                self.denom = torch.sqrt(normalizer.var + normalizer.eps).numpy().copy()
+                self.mean = normalizer.mean.cpu().numpy().copy()
+                self.denom = torch.sqrt(normalizer.var + normalizer.eps).cpu().numpy().copy()
                 self.clip = normalizer.clip
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:

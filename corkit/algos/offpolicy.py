@@ -22,11 +22,13 @@ Shared here:
 * :class:`Experience` — the replay's lifecycle: created at the first rollout (when the number of
   envs is known, ``capacity // num_envs`` transitions per env), the env-step counter
   ``env_steps``, the warm-up, an optional update budget, and its state;
-* :func:`clipped_step` — one optimiser step with the gradient norm clipped.
+* :func:`clipped_step` — one optimiser step with the gradient norm clipped;
+* :func:`cpu_copy` — the policy a rollout acts with when training runs on an accelerator.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any, Iterable, Sequence
 
@@ -70,6 +72,13 @@ def make_generator() -> torch.Generator:
     return torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,)).item()))
 
 
+def cpu_copy(net: torch.nn.Module) -> torch.nn.Module:
+    """A CPU copy of ``net``, frozen for one rollout. Rollouts run on the CPU whatever the
+    training device: each env step acts on a handful of states, which on an accelerator costs
+    a transfer and a kernel launch per layer for almost no arithmetic."""
+    return copy.deepcopy(net).cpu()
+
+
 def clipped_step(optimizer: torch.optim.Optimizer, params: Iterable[torch.nn.Parameter], loss: torch.Tensor,
                  max_grad_norm: float, only_params: bool = False) -> None:
     """zero_grad, backward, clip the gradient norm (when ``max_grad_norm`` > 0), step.
@@ -95,11 +104,12 @@ class Experience:
 
     def __init__(self, obs_dim: int, act_dim: int, capacity: int, warmup_steps: int,
                  extras: dict[str, tuple[int, ...]] | None = None, updates_per_step: float = 0.0,
-                 min_batch: int = 1):
+                 min_batch: int = 1, device: torch.device | str = "cpu"):
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self.capacity, self.warmup_steps = int(capacity), int(warmup_steps)
         self.extras = dict(extras or {})
         self.updates_per_step, self.min_batch = float(updates_per_step), int(min_batch)
+        self.device = torch.device(device)  # where the replay keeps its rings
         self.replay: SegmentReplay | None = None
         self.env_steps = 0        # env steps received, summed over the envs
         self.credit = 0.0         # gradient steps earned and not yet taken (a fraction)
@@ -110,7 +120,7 @@ class Experience:
         require(per_env >= max(1, self.min_batch // num_envs),
                 f"replay_size {self.capacity} leaves {per_env} transitions per env for {num_envs} envs, "
                 f"fewer than a batch needs")
-        return SegmentReplay(per_env, num_envs, self.obs_dim, self.act_dim, self.extras)
+        return SegmentReplay(per_env, num_envs, self.obs_dim, self.act_dim, self.extras, self.device)
 
     @property
     def warming_up(self) -> bool:
@@ -161,7 +171,7 @@ class HoldsCore:
     core: Any
 
     def rollout_policy(self):
-        return self.core.explore
+        return self.core.rollout_policy()
 
     def explore(self, obs):
         return self.core.explore(obs)

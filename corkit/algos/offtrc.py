@@ -45,7 +45,7 @@ from corkit.algos.distributional import retrace_targets, retrace_variance_target
 from corkit.algos.nets import ValueNet, gaussian_kl
 from corkit.algos.buffers import Rollout
 from corkit.algos.offpolicy import HoldsCore, require
-from corkit.algos.squashed import SquashedCore, SquashedTrustRegionConfig, gaussian_log_prob, tanh_log_prob
+from corkit.algos.squashed import SquashedCore, SquashedTrustRegionConfig, gaussian_log_prob, noise, tanh_log_prob
 from corkit.algos.trc import sigma_unit
 
 _EPS = 1e-8
@@ -83,10 +83,10 @@ class OffTRC(HoldsCore):  # collection, acting, the seam, phase times: its core'
 
     accepts_demonstrations = True   # + w·E_D[log π(a|s)]
 
-    def __init__(self, obs_dim: int, act_dim: int, config: OffTRCConfig):
+    def __init__(self, obs_dim: int, act_dim: int, config: OffTRCConfig, device: torch.device | str = "cpu"):
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), config
         c = config
-        self.core = SquashedCore(self.name, obs_dim, act_dim, c, self.EXTRAS)
+        self.core = SquashedCore(self.name, obs_dim, act_dim, c, self.EXTRAS, device)
         self.policy, self.normalizer = self.core.policy, self.core.normalizer
         self.nets = self.core.nets  # policy, normalizer and the critics registered below
         self.sigma_unit = sigma_unit(c.risk)
@@ -203,7 +203,7 @@ class OffTRC(HoldsCore):  # collection, acting, the seam, phase times: its core'
         stats = self.core.policy_step(surrogates, max_kl, max_kl, obs, old_mean, old_std)
         with torch.no_grad():
             mean, log_std = self.policy(obs)
-            sample = mean + log_std.exp() * torch.randn(mean.shape, generator=self.core.generator)
+            sample = mean + log_std.exp() * noise(mean.shape, mean, self.core.generator)
             entropy = float(-tanh_log_prob(mean, log_std, sample).mean())
             bc = float(imitation()) / self.core.demos.weight if imitation is not None else math.nan
         stats.update(entropy=entropy, cost_estimate=cost_mean, cost_std_estimate=math.sqrt(max(var_mean, 0.0)),

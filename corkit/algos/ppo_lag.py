@@ -71,8 +71,8 @@ class PPOLag(OnPolicyAlgorithm):
     name = "ppo-lag"
     Config = PPOLagConfig
 
-    def __init__(self, obs_dim: int, act_dim: int, config: PPOLagConfig):
-        super().__init__(obs_dim, act_dim, config)
+    def __init__(self, obs_dim: int, act_dim: int, config: PPOLagConfig, device: torch.device | str = "cpu"):
+        super().__init__(obs_dim, act_dim, config, device)
         self.cost_value = self.add_critic("cost_value")
         self.optimizers["policy"] = torch.optim.Adam(self.policy.parameters(), lr=config.actor_lr)
         self.multiplier = LagrangeMultiplier(config.multiplier_init, config.multiplier_lr)
@@ -86,7 +86,7 @@ class PPOLag(OnPolicyAlgorithm):
         losses = self.fit_critics(obs, {"value": targets, "cost_value": cost_targets})
 
         lam = self.multiplier.value
-        combined = torch.as_tensor(combine_advantages(adv, cost_adv, lam, c.advantage_norm), dtype=torch.float32)
+        combined = self.tensor(combine_advantages(adv, cost_adv, lam, c.advantage_norm))
         change = PolicyChange(self.policy, obs, actions)
         opt = self.optimizers["policy"]
         actor_steps = 0

@@ -30,9 +30,14 @@ Two ways to read it:
 
 ``num_envs`` may be given as ``None``: the arrays are then allocated on the first
 :meth:`~SegmentReplay.append` (or :meth:`~SegmentReplay.load_state_dict`), with the rollout's
-number of envs. ``state_dict`` holds tensors and ints only, the stored transitions in age
-order, so it loads with ``torch.load(weights_only=True)`` and a loaded replay answers every
-query exactly as the saved one.
+number of envs. ``state_dict`` holds CPU tensors and ints only, the stored transitions in age
+order, so it loads with ``torch.load(weights_only=True)`` on any machine and a loaded replay
+answers every query exactly as the saved one.
+
+**Device.** The rings are torch tensors on ``device`` (the algorithm's: ``corkit train
+--device``), so every batch is read where the networks are; a rollout is copied there once
+when appended. Which transitions are read is drawn on the CPU with the algorithm's
+generator, as on the CPU: a run's draws do not depend on its device.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ import torch
 from corkit.algos.buffers import Rollout
 from corkit.errors import CorkitError
 
+_TORCH = {np.float32: torch.float32, np.bool_: torch.bool}
 # name → (dtype, per-step shape builder); extras are float32 with their declared shapes.
 _CORE = ("obs", "actions", "rewards", "costs", "terminated", "dones", "next_obs")
 DEFAULT_EXTRAS: dict[str, tuple[int, ...]] = {"u": (-1,), "logp": ()}  # -1: act_dim
@@ -50,10 +56,11 @@ DEFAULT_EXTRAS: dict[str, tuple[int, ...]] = {"u": (-1,), "logp": ()}  # -1: act
 
 class SegmentReplay:
     def __init__(self, capacity_per_env: int, num_envs: int | None, obs_dim: int, act_dim: int,
-                 extras: dict[str, tuple[int, ...]] | None = None):
+                 extras: dict[str, tuple[int, ...]] | None = None, device: torch.device | str = "cpu"):
         if int(capacity_per_env) < 1:
             raise ValueError(f"capacity_per_env must be at least 1, got {capacity_per_env}")
         self.capacity = int(capacity_per_env)
+        self.device = torch.device(device)
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         extras = DEFAULT_EXTRAS if extras is None else extras
         self.extra_shapes = {k: tuple(self.act_dim if d == -1 else int(d) for d in shape)
@@ -61,7 +68,7 @@ class SegmentReplay:
         self.num_envs: int | None = None
         self.size = 0  # transitions stored per env
         self.pos = 0   # the slot the next transition goes to
-        self._data: dict[str, np.ndarray] = {}
+        self._data: dict[str, torch.Tensor] = {}
         if num_envs is not None:
             self._allocate(int(num_envs))
 
@@ -77,7 +84,7 @@ class SegmentReplay:
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         self.num_envs = num_envs
-        self._data = {k: np.zeros((num_envs, self.capacity, *shape), dtype)
+        self._data = {k: torch.zeros((num_envs, self.capacity, *shape), dtype=_TORCH[dtype], device=self.device)
                       for k, (shape, dtype) in self._shapes().items()}
 
     @property
@@ -104,11 +111,14 @@ class SegmentReplay:
         if missing:
             raise ValueError(f"rollout.extras lacks {missing} (explore() must return them)")
         keep = min(T, self.capacity)  # a rollout longer than the ring keeps its newest steps
-        slots = (self.pos + np.arange(keep)) % self.capacity
+        slots = torch.from_numpy((self.pos + np.arange(keep)) % self.capacity).to(self.device)
+        shapes = self._shapes()
         for name in self.fields:
             src = rollout.extras[name] if name in self.extra_shapes else getattr(rollout, name)
-            src = np.asarray(src)[T - keep:]
-            self._data[name][:, slots] = np.swapaxes(src, 0, 1).reshape(self._data[name][:, slots].shape)
+            shape, dtype = shapes[name]
+            # cast in numpy (float64 rewards → float32 as the numpy rings did), then one copy to the device
+            src = np.ascontiguousarray(np.swapaxes(np.asarray(src)[T - keep:], 0, 1), dtype=dtype)
+            self._data[name][:, slots] = torch.from_numpy(src.reshape(N, keep, *shape)).to(self.device)
         self.pos = (self.pos + keep) % self.capacity
         self.size = min(self.size + keep, self.capacity)
 
@@ -124,9 +134,9 @@ class SegmentReplay:
     # ------------------------------------------------------------------ reading
     def _gather(self, ages: np.ndarray) -> dict[str, torch.Tensor]:
         """Fields at per-env ``ages`` (N, L) → tensors (N, L, …)."""
-        slots = self._slots(ages)
-        rows = np.arange(self.num_envs)[:, None]
-        return {k: torch.from_numpy(v[rows, slots]) for k, v in self._data.items()}
+        slots = torch.from_numpy(self._slots(ages)).to(self.device)
+        rows = torch.arange(self.num_envs, device=self.device)[:, None]
+        return {k: v[rows, slots] for k, v in self._data.items()}
 
     def segment(self, start: int, length: int) -> dict[str, torch.Tensor]:
         """Ages ``start … start + length − 1`` of every env, shaped (num_envs, length, …)."""
@@ -166,8 +176,9 @@ class SegmentReplay:
         if self.size == 0:
             raise RuntimeError("cannot sample from an empty replay")
         flat = torch.randint(0, self.num_envs * self.size, (int(batch_size),), generator=generator).numpy()
-        env, slots = flat // self.size, self._slots(flat % self.size)
-        return {k: torch.from_numpy(v[env, slots]) for k, v in self._data.items()}
+        env = torch.from_numpy(flat // self.size).to(self.device)
+        slots = torch.from_numpy(self._slots(flat % self.size)).to(self.device)
+        return {k: v[env, slots] for k, v in self._data.items()}
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict:
@@ -175,9 +186,9 @@ class SegmentReplay:
         state: dict = {"capacity_per_env": self.capacity, "num_envs": int(self.num_envs or 0),
                        "size": self.size}
         if self.num_envs is not None:
-            ages = np.arange(self.size)
+            slots = torch.from_numpy(self._slots(np.arange(self.size))).to(self.device)
             for k, v in self._data.items():
-                state[f"data.{k}"] = torch.from_numpy(np.ascontiguousarray(v[:, self._slots(ages)]))
+                state[f"data.{k}"] = v[:, slots].cpu()
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -208,5 +219,5 @@ class SegmentReplay:
         if self.num_envs is None:
             self._allocate(num_envs)
         for k, (_, dtype) in self._shapes().items():
-            self._data[k][:, :size] = state[f"data.{k}"].numpy().astype(dtype, copy=False)
+            self._data[k][:, :size] = state[f"data.{k}"].to(device=self.device, dtype=_TORCH[dtype])
         self.size, self.pos = size, size % capacity

@@ -57,7 +57,7 @@ from torch import nn
 
 from corkit.algos.buffers import Rollout, episode_sums
 from corkit.algos.nets import load_modules_state, mlp
-from corkit.algos.offpolicy import Experience, check_common, clipped_step, make_generator, require
+from corkit.algos.offpolicy import Experience, check_common, clipped_step, cpu_copy, make_generator, require
 from corkit.algos.squashed import TanhGaussianPolicy
 from corkit.algos.stacking import MLPStack, StackedAdam, stackable
 
@@ -115,11 +115,11 @@ class QEnsemble(nn.Module):
 class EntropyTemperature:
     """α = exp(log α), tuned by Adam towards the target entropy (see the module docstring)."""
 
-    def __init__(self, init: float, lr: float, target_entropy: float):
+    def __init__(self, init: float, lr: float, target_entropy: float, device: torch.device | str = "cpu"):
         if init <= 0:
             raise ValueError(f"the entropy temperature starts positive, got {init}")
         self.target_entropy = float(target_entropy)
-        self.log_alpha = torch.tensor(math.log(init), requires_grad=True)
+        self.log_alpha = torch.tensor(math.log(init), device=device, requires_grad=True)
         self.optimizer = torch.optim.Adam([self.log_alpha], lr=lr)
 
     @property
@@ -223,11 +223,12 @@ class SACCore:
     ``tau``, ``policy_delay``, ``max_grad_norm``).
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, config):
+    def __init__(self, obs_dim: int, act_dim: int, config, device: torch.device | str = "cpu"):
         c = config
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), c
+        self.device = torch.device(device)  # networks, optimisers, temperature and replay (rollouts: CPU)
         self.generator = make_generator()
-        self.actor = TanhGaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init)
+        self.actor = TanhGaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init).to(self.device)
         self.nets: dict[str, nn.Module] = {"policy": self.actor}
         self.optimizers: dict[str, torch.optim.Optimizer] = {
             "policy": torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, foreach=True)}
@@ -235,13 +236,15 @@ class SACCore:
         self.joint: list[str] = []         # the QEnsembles on (s, a), evaluated together
         self._stack: _Stacked | None = None  # inside a stacked block (critic_block)
         self.q = self.add_critic("q", QEnsemble(obs_dim, act_dim, c.hidden_sizes, 2, c.activation), c.critic_lr)
-        self.temperature = EntropyTemperature(c.alpha_init, c.alpha_lr, c.target_entropy_per_dim * act_dim)
+        self.temperature = EntropyTemperature(c.alpha_init, c.alpha_lr, c.target_entropy_per_dim * act_dim,
+                                              self.device)
         self.experience = Experience(obs_dim, act_dim, c.replay_size, c.warmup_steps,
-                                     updates_per_step=c.updates_per_step)
+                                     updates_per_step=c.updates_per_step, device=self.device)
         self.episodes = EpisodeCosts()
 
     def add_critic(self, name: str, net: nn.Module, lr: float) -> nn.Module:
         """Register an online critic, its polyak target ``<name>_target`` and its Adam."""
+        net = net.to(self.device)
         self.nets[name] = net
         self.nets[f"{name}_target"] = frozen_copy(net)
         self.targets[f"{name}_target"] = name
@@ -261,27 +264,38 @@ class SACCore:
         b = self.actor.behaviour(obs, self.generator if generator is None else generator)
         return torch.tanh(b["u"]), b["logp"]
 
+    def rollout_policy(self):
+        """The contract's collection policy: :meth:`explore`, with a CPU copy of the actor when
+        the networks live elsewhere (frozen for the rollout)."""
+        if self.device.type == "cpu":
+            return self.explore
+        actor = cpu_copy(self.actor)
+        return lambda obs: self.explore(obs, actor)
+
     @torch.no_grad()
-    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def explore(self, obs: np.ndarray, actor: TanhGaussianPolicy | None = None
+                ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Collection actions (N, act_dim) in [−1, 1]: uniform during the warm-up, then π samples."""
         x = torch.as_tensor(np.asarray(obs, np.float32)).reshape(-1, self.obs_dim)
         if self.experience.warming_up:
             a = uniform_actions(x.shape[0], self.act_dim, self.generator)
+        elif actor is None:
+            a, _ = self.sample_policy(x.to(self.device))
         else:
-            a, _ = self.sample_policy(x)
-        return a.numpy(), {}
+            a = torch.tanh(actor.behaviour(x, self.generator)["u"])
+        return a.cpu().numpy(), {}
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         """Evaluation actions for (obs_dim,) or (N, obs_dim); stochastic ones use torch's global RNG."""
         x = torch.as_tensor(np.asarray(obs, np.float32))
         single = x.ndim == 1
-        x = x.reshape(-1, self.obs_dim)
+        x = x.reshape(-1, self.obs_dim).to(self.device)
         if deterministic:
             a = torch.tanh(self.actor(x)[0])
         else:
             a = torch.tanh(self.actor.behaviour(x)["u"])  # torch's global generator
-        a = a.numpy()
+        a = a.cpu().numpy()
         return a[0] if single else a
 
     # ----------------------------------------------------------------- learning

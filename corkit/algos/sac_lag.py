@@ -126,10 +126,10 @@ class SACLag:
     name = "sac-lag"
     Config = SACLagConfig
 
-    def __init__(self, obs_dim: int, act_dim: int, config: SACLagConfig):
+    def __init__(self, obs_dim: int, act_dim: int, config: SACLagConfig, device: torch.device | str = "cpu"):
         c = config
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), c
-        self.core = SACCore(obs_dim, act_dim, c)
+        self.core = SACCore(obs_dim, act_dim, c, device)
         self.cost_q = self.core.add_critic(
             "cost_q", QEnsemble(obs_dim, act_dim, c.hidden_sizes, c.cost_critics, c.activation), c.critic_lr)
         self.nets = self.core.nets  # policy, q, q_target, cost_q, cost_q_target
@@ -141,7 +141,7 @@ class SACLag:
     # Written out, not taken from offpolicy.HoldsCore: BC-SAC extends this class, and a mixin
     # below it would make that two levels of inheritance.
     def rollout_policy(self):
-        return self.core.explore
+        return self.core.rollout_policy()
 
     def take_phase_seconds(self, update_s: float) -> dict[str, float]:
         return self.core.take_phase_seconds()

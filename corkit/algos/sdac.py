@@ -47,7 +47,7 @@ from corkit.algos.distributional import (PinballLoss, QuantileCritics, distribut
                                          truncated_ratios)
 from corkit.algos.nets import gaussian_kl
 from corkit.algos.offpolicy import HoldsCore, require
-from corkit.algos.squashed import SquashedCore, SquashedTrustRegionConfig, tanh_log_prob
+from corkit.algos.squashed import SquashedCore, SquashedTrustRegionConfig, noise, tanh_log_prob
 from corkit.algos.trc import sigma_unit
 
 _EPS = 1e-8
@@ -94,10 +94,10 @@ class SDAC(HoldsCore):  # collection, acting, the seam, phase times: its core's
     EXTRAS = {"u": (-1,), "logp": ()}  # stored per step beside the transition (-1: act_dim)
     accepts_demonstrations = True   # SDAC-TRPO / SDAC-TRC: + w·E_D[log π(a|s)]
 
-    def __init__(self, obs_dim: int, act_dim: int, config: SDACConfig):
+    def __init__(self, obs_dim: int, act_dim: int, config: SDACConfig, device: torch.device | str = "cpu"):
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), config
         c = config
-        self.core = SquashedCore(self.name, obs_dim, act_dim, c, self.EXTRAS)
+        self.core = SquashedCore(self.name, obs_dim, act_dim, c, self.EXTRAS, device)
         self.policy, self.normalizer = self.core.policy, self.core.normalizer
         self.nets = self.core.nets  # policy, normalizer and the critics registered below
         self.sigma_unit = sigma_unit(c.risk)
@@ -200,7 +200,7 @@ class SDAC(HoldsCore):  # collection, acting, the seam, phase times: its core's
         gamma = c.gamma
         with torch.no_grad():
             old_mean, old_log_std = self.policy(obs)
-            eps = torch.randn(old_mean.shape, generator=self.core.generator)
+            eps = noise(old_mean.shape, old_mean, self.core.generator)
         old_std = old_log_std.exp()
         imitation = self.core.imitation_term()
         # The π_old terms are the first evaluation's own values (same ε, same parameters), so

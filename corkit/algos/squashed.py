@@ -42,7 +42,8 @@ from corkit.algos.buffers import Rollout
 from corkit.algos.imitation import Demonstrations, log_likelihood, squash_log_det
 from corkit.algos.contract import PHASES
 from corkit.algos.nets import ObsNormalizer, gaussian_kl, load_modules_state, mlp, modules_state
-from corkit.algos.offpolicy import Experience, check_common, check_hidden_sizes, clipped_step, make_generator, require
+from corkit.algos.offpolicy import (Experience, check_common, check_hidden_sizes, clipped_step, cpu_copy, make_generator,
+                                    require)
 from corkit.algos.stacking import MLPStack, StackedAdam, stackable
 from corkit.errors import CorkitError
 
@@ -59,6 +60,13 @@ def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, u: torch.Tensor
 def tanh_log_prob(mean: torch.Tensor, log_std: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     """log π(tanh u | s) of the squashed policy, per sample."""
     return gaussian_log_prob(mean, log_std, u) - squash_log_det(u)
+
+
+def noise(shape: torch.Size, like: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """N(0, 1) draws shaped ``shape`` on ``like``'s device, drawn on the CPU (the algorithms'
+    generators are CPU generators: a run draws the same numbers on every device)."""
+    eps = torch.randn(shape, generator=generator, dtype=like.dtype)
+    return eps if like.device.type == "cpu" else eps.to(like.device)
 
 
 def random_behaviour(n: int, act_dim: int, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
@@ -87,7 +95,7 @@ class TanhGaussianPolicy(nn.Module):
     def behaviour(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
         """A sample u with log π(tanh u|s) and the Gaussian it came from."""
         mean, log_std = self(obs)
-        u = mean + log_std.exp() * torch.randn(mean.shape, generator=generator)
+        u = mean + log_std.exp() * noise(mean.shape, mean, generator)
         return {"u": u, "logp": tanh_log_prob(mean, log_std, u), "mean": mean, "log_std": log_std}
 
 
@@ -198,25 +206,29 @@ class SquashedCore:
     demonstrations, critic fitting, the closed-form step and persistence.
 
     ``extras``: what the replay stores per step beside the transition (shape, −1 = act_dim);
-    ``name``: the algorithm's name, for error messages."""
+    ``name``: the algorithm's name, for error messages; ``device``: where the networks, their
+    optimisers and the replay live (rollouts act on the CPU, :func:`~corkit.algos.offpolicy.cpu_copy`)."""
 
     def __init__(self, name: str, obs_dim: int, act_dim: int, config: SquashedTrustRegionConfig,
-                 extras: dict[str, tuple[int, ...]]):
+                 extras: dict[str, tuple[int, ...]], device: torch.device | str = "cpu"):
         self.name, self.obs_dim, self.act_dim, self.config = name, int(obs_dim), int(act_dim), config
+        self.device = torch.device(device)
         c = config
         self.extras = dict(extras)
-        self.policy = TanhGaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init, c.init_std)
-        self.normalizer = ObsNormalizer(obs_dim, enabled=c.normalize_obs)
+        self.policy = TanhGaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init,
+                                         c.init_std).to(self.device)
+        self.normalizer = ObsNormalizer(obs_dim, enabled=c.normalize_obs).to(self.device)
         self.nets: dict[str, nn.Module] = {"policy": self.policy, "normalizer": self.normalizer}
         self.optimizers: dict[str, torch.optim.Optimizer] = {}
         self.generator = make_generator()  # everything the algorithm draws
         self.experience = Experience(obs_dim, act_dim, c.replay_size, c.warmup_steps, self.extras,
-                                     min_batch=c.batch_size)
+                                     min_batch=c.batch_size, device=self.device)
         self.updates = 0     # updates that trained (after warm-up)
         self.demos: Demonstrations | None = None
         self.phase_s = dict.fromkeys(PHASES, 0.0)  # the last update's, for metrics.csv
 
     def add_net(self, name: str, net: nn.Module, lr: float | None = None) -> nn.Module:
+        net = net.to(self.device)
         self.nets[name] = net
         if lr is not None:
             self.optimizers[name] = torch.optim.Adam(net.parameters(), lr=lr)
@@ -227,21 +239,32 @@ class SquashedCore:
         return self.experience.replay
 
     # ----------------------------------------------------------------- acting
-    def _obs(self, obs: np.ndarray) -> tuple[torch.Tensor, bool]:
+    def _obs(self, obs: np.ndarray, normalizer: ObsNormalizer | None = None) -> tuple[torch.Tensor, bool]:
+        normalizer = self.normalizer if normalizer is None else normalizer
         x = torch.as_tensor(np.asarray(obs, np.float32))
-        return self.normalizer(x.reshape(-1, self.obs_dim)), x.ndim == 1
+        single = x.ndim == 1
+        return normalizer(x.reshape(-1, self.obs_dim).to(normalizer.mean.device)), single
+
+    def rollout_policy(self):
+        """The contract's collection policy: :meth:`explore`, with CPU copies of the policy
+        and the normaliser when the networks live elsewhere (frozen for the rollout)."""
+        if self.device.type == "cpu":
+            return self.explore
+        policy, normalizer = cpu_copy(self.policy), cpu_copy(self.normalizer)
+        return lambda obs: self.explore(obs, policy, normalizer)
 
     @torch.no_grad()
-    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def explore(self, obs: np.ndarray, policy: TanhGaussianPolicy | None = None,
+                normalizer: ObsNormalizer | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Actions in [−1, 1] for the N envs' raw observations, and the per-env extras the
         replay keeps (``u``, ``logp`` …); random during the first ``warmup_steps``."""
-        x, _ = self._obs(obs)
+        x, _ = self._obs(obs, normalizer)
         if self.experience.warming_up:
             b = random_behaviour(x.shape[0], self.act_dim, self.generator)
         else:
-            b = self.policy.behaviour(x, self.generator)
-        extras = {k: b[k].numpy().astype(np.float32) for k in self.extras}
-        return torch.tanh(b["u"]).numpy().astype(np.float32), extras
+            b = (self.policy if policy is None else policy).behaviour(x, self.generator)
+        extras = {k: b[k].cpu().numpy().astype(np.float32) for k in self.extras}
+        return torch.tanh(b["u"]).cpu().numpy().astype(np.float32), extras
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
@@ -251,13 +274,13 @@ class SquashedCore:
         the training draws (and a resumed run) unchanged."""
         x, single = self._obs(obs)
         u = self.policy(x)[0] if deterministic else self.policy.behaviour(x)["u"]
-        a = torch.tanh(u).numpy().astype(np.float32)
+        a = torch.tanh(u).cpu().numpy().astype(np.float32)
         return a[0] if single else a
 
     def set_demonstrations(self, states: np.ndarray, actions: np.ndarray, weight: float) -> None:
         """Expert pairs (actions in [−1, 1]) for the term ``weight · mean log π(a|s)``. Not part
         of ``state_dict``: set them again after loading one."""
-        self.demos = Demonstrations(states, actions, weight, self.obs_dim, self.act_dim)
+        self.demos = Demonstrations(states, actions, weight, self.obs_dim, self.act_dim, self.device)
 
     # ----------------------------------------------------------------- updating
     def update(self, rollout: Rollout, learn: Callable[[], dict[str, float]],
@@ -272,7 +295,7 @@ class SquashedCore:
             stats = learn()
             stats["warmup"] = 0.0
             self.updates += 1
-        self.normalizer.update(torch.as_tensor(rollout.flat("obs")))  # used from the next update on
+        self.normalizer.update(torch.as_tensor(rollout.flat("obs")).to(self.device))  # used from the next update on
         return stats
 
     def restart_episodes(self) -> None:
@@ -315,7 +338,7 @@ class SquashedCore:
         net, opt, c = self.nets[name], self.optimizers[name], self.config
         first = math.nan
         for epoch in range(c.value_epochs):
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=c.bf16_critics):
+            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=c.bf16_critics):
                 loss = loss_fn()
             value = self._checked(name, loss, epoch)
             first = value if epoch == 0 else first
@@ -344,7 +367,7 @@ class SquashedCore:
         first: dict[str, float] = {}
         try:
             for epoch in range(c.value_epochs):
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=c.bf16_critics):
+                with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=c.bf16_critics):
                     out = stack(x)
                     losses = {name: loss_fn(out[idx.start:idx.stop])
                               for (name, (_, loss_fn)), (_, idx) in zip(critics.items(), groups)}
@@ -380,8 +403,10 @@ class SquashedCore:
                                 c.cg_iters, c.cg_damping, c.line_decay, c.max_backtracks,
                                 fisher_kl if k > 1 else None)
 
-    @staticmethod
-    def clock() -> float:
+    def clock(self) -> float:
+        """Now, for the phase times; on an accelerator once its queued work has finished."""
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
         return time.perf_counter()
 
     # ----------------------------------------------------------------- persistence

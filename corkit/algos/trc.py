@@ -49,8 +49,8 @@ class TRC(OnPolicyAlgorithm):
     name = "trc"
     Config = TRCConfig
 
-    def __init__(self, obs_dim: int, act_dim: int, config: TRCConfig):
-        super().__init__(obs_dim, act_dim, config)
+    def __init__(self, obs_dim: int, act_dim: int, config: TRCConfig, device: torch.device | str = "cpu"):
+        super().__init__(obs_dim, act_dim, config, device)
         self.sigma_unit = sigma_unit(config.risk)
         self.cost_value = self.add_critic("cost_value")
         self.cost_std = self.add_critic("cost_std", positive=True)
@@ -66,8 +66,8 @@ class TRC(OnPolicyAlgorithm):
                                             batch.dones, gamma, self.config.gae_lambda)
         var_adv, var_targets = var_adv.reshape(-1), var_targets.reshape(-1)
 
-        cost_adv_t = torch.as_tensor(cost_adv - cost_adv.mean(), dtype=torch.float32)
-        var_adv_t = torch.as_tensor(var_adv - var_adv.mean(), dtype=torch.float32)
+        cost_adv_t = self.tensor(cost_adv - cost_adv.mean())
+        var_adv_t = self.tensor(var_adv - var_adv.mean())
         cost_mean = float(batch.costs.mean()) / (1.0 - gamma)
         var_mean = float(var_targets.mean())
 
@@ -77,7 +77,7 @@ class TRC(OnPolicyAlgorithm):
             return mean + self.sigma_unit * torch.sqrt(torch.clamp(var, min=1e-8))
 
         stats = self.trust_region_step(data["obs"], data["actions"],
-                                       torch.as_tensor(standardize(adv), dtype=torch.float32), cost_surrogate)
+                                       self.tensor(standardize(adv)), cost_surrogate)
         stats["multiplier"] = stats["nu"]
         stats["cost_estimate"] = cost_mean
         stats["cost_std_estimate"] = math.sqrt(max(var_mean, 0.0))

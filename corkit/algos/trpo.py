@@ -8,8 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
-
 from corkit.algos.base import OnPolicyAlgorithm, TrustRegionConfig, standardize
 from corkit.algos.buffers import Rollout
 
@@ -27,7 +25,7 @@ class TRPO(OnPolicyAlgorithm):
         data = self.tensors(batch)
         adv, targets = self.advantages(self.value, batch.rewards, data, batch)
         stats = self.trust_region_step(data["obs"], data["actions"],
-                                       torch.as_tensor(standardize(adv), dtype=torch.float32))
+                                       self.tensor(standardize(adv)))
         stats["value_loss"] = self.fit_critics(data["obs"], {"value": targets})["value"]
         self.finish_update(batch)
         return stats

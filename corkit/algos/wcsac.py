@@ -189,10 +189,10 @@ class WCSAC(HoldsCore):  # collection, acting, the resume seam: its core's
     name = "wcsac"
     Config = WCSACConfig
 
-    def __init__(self, obs_dim: int, act_dim: int, config: WCSACConfig):
+    def __init__(self, obs_dim: int, act_dim: int, config: WCSACConfig, device: torch.device | str = "cpu"):
         c = config
         self.obs_dim, self.act_dim, self.config = int(obs_dim), int(act_dim), c
-        self.core = SACCore(obs_dim, act_dim, c)
+        self.core = SACCore(obs_dim, act_dim, c, device)
         self.cost_z = self.core.add_critic("cost_z", IQNCritic(obs_dim, act_dim, c.hidden_sizes, c.activation),
                                           c.critic_lr)
         self.nets = self.core.nets  # policy, q, q_target, cost_z, cost_z_target
@@ -233,9 +233,10 @@ class WCSAC(HoldsCore):  # collection, acting, the resume seam: its core's
         y, next_a, _ = sac.reward_target(b)
         row = {"value_loss": sac.fit_critics(obs, actions, {"q": y})["q"]}
 
-        taus, _ = sample_fractions(size, n, g)
-        next_taus, next_widths = sample_fractions(size, n, g)
-        tail_taus, tail_widths = sample_fractions(size, n, g, c.risk)
+        device = sac.device  # drawn on the CPU with the algorithm's generator, used where the critics are
+        taus, _ = (x.to(device) for x in sample_fractions(size, n, g))
+        next_taus, next_widths = (x.to(device) for x in sample_fractions(size, n, g))
+        tail_taus, tail_widths = (x.to(device) for x in sample_fractions(size, n, g, c.risk))
         with torch.no_grad():
             z_next = sac.target("cost_z")(b["next_obs"], next_a, next_taus)
             not_term = 1.0 - b["terminated"].float()

@@ -46,6 +46,7 @@ def train_command(
     overrides: Annotated[Optional[List[str]], typer.Option("--set", help="Algorithm hyperparameter KEY=VALUE (repeatable); `--algo A --set help` lists A's keys with their defaults.")] = None,
     tensorboard: Annotated[bool, typer.Option("--tensorboard/--no-tensorboard", help="Write TensorBoard events.")] = True,
     threads: Annotated[int, typer.Option("--threads", help="torch CPU threads (0: torch's default).")] = 0,
+    device: Annotated[Optional[str], typer.Option("--device", help="Where the updates run: cpu (default), cuda, or auto (cuda when there is one); networks and replay live there, rollouts act on the CPU. With --resume: move the run (default: its recorded device).")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the final metrics row as JSON.")] = False,
 ) -> None:
     """Train a policy; writes config.toml, checkpoints/, metrics.csv and TensorBoard events."""
@@ -80,7 +81,8 @@ def train_command(
         config = TrainConfig(
             algo=algo, env_id=env, steps=steps, seed=seed, out=out or f"runs/{algo}-{env}-s{seed}",
             num_envs=num_envs, cost_limit=cost_limit, risk=risk, checkpoint_every=checkpoint_every,
-            tensorboard=tensorboard, torch_threads=threads, algo_overrides=parse_overrides(overrides),
+            tensorboard=tensorboard, torch_threads=threads, device=device or "cpu",
+            algo_overrides=parse_overrides(overrides),
             cor=CorConfig(enabled=cor, store=store, mode=cor_mode, shaping=cor_shaping or "additive",
                           lambda_r=0.0 if lam_r is None else lam_r, lambda_c=0.0 if lam_c is None else lam_c,
                           lambda_auto_fraction=(DEFAULT_LAMBDA_FRACTION if lambda_fraction is None
@@ -117,7 +119,7 @@ def train_command(
         if resume is None:
             run_dir = train(config, callback=on_iteration)
         else:
-            run_dir = resume_run(resume, steps=steps, callback=on_iteration)
+            run_dir = resume_run(resume, steps=steps, callback=on_iteration, device=device)
     finally:
         if task is not None:
             bar.stop()

@@ -102,10 +102,23 @@ def digest(payload: dict[str, Any]) -> str:
     return h.hexdigest()
 
 
+def to_cpu(obj: Any) -> Any:
+    """``obj`` with every tensor on the CPU (containers rebuilt, CPU tensors kept as they are)."""
+    if isinstance(obj, torch.Tensor):
+        return obj if obj.device.type == "cpu" else obj.cpu()
+    if isinstance(obj, dict):
+        return {k: to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(to_cpu(v) for v in obj)
+    return obj
+
+
 def save(run_dir: Path, iteration: int, payload: dict[str, Any], keep: int = 3) -> Path:
+    """Write a checkpoint of CPU tensors (whatever device the run trains on, so that it loads
+    anywhere with ``weights_only=True``); keep the newest ``keep``."""
     path = checkpoint_path(run_dir, iteration)
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = {"format": FORMAT, "version": VERSION, **payload}
+    data = {"format": FORMAT, "version": VERSION, **to_cpu(payload)}
     data["digest"] = digest(data)
     try:
         with fsio.atomic_open(path, "wb") as fh:

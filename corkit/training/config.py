@@ -3,7 +3,7 @@ run directory's ``config.toml`` (written once at the start; everything needed to
 
 ``config.toml`` layout::
 
-    [run]   algo, env, seed, steps, num_envs, cost_limit, checkpoint_every, keep_checkpoints, …
+    [run]   algo, env, seed, steps, num_envs, cost_limit, checkpoint_every, keep_checkpoints, device, …
     [algo]  every hyperparameter of the algorithm's Config dataclass, resolved
     [cor]   enabled, store, content_hash, mode, shaping, lambda_r, lambda_c (the values used,
             also when calibrated), lambda_auto_fraction / lambda_c_auto (when ``auto``),
@@ -87,6 +87,7 @@ class TrainConfig:
     keep_checkpoints: int = 3
     tensorboard: bool = True
     torch_threads: int = 0            # 0: torch's default; 1 is fastest for small nets on busy CPUs
+    device: str = "cpu"               # the updates' device: cpu, cuda or auto (rollouts always act on the CPU)
     algo_overrides: dict[str, Any] = field(default_factory=dict)
     env_overrides: dict[str, Any] = field(default_factory=dict)
     cor: CorConfig = field(default_factory=CorConfig)
@@ -114,6 +115,7 @@ class TrainConfig:
                          if "risk" in {f.name for f in dataclasses.fields(algos.get(n).Config)}]
             raise CorkitError(f"--risk (a CVaR level) applies to {', '.join(with_risk)}; "
                               f"algorithm '{self.algo}' has none")
+        resolve_device(self.device)  # cuda without CUDA: one line, before anything is written
         if int(self.checkpoint_every) < 1:
             raise CorkitError(f"checkpoint_every must be at least 1 (got {self.checkpoint_every})")
         if self.cor.mode not in MODES:
@@ -153,6 +155,7 @@ class TrainConfig:
                        keep_checkpoints=int(run.get("keep_checkpoints", 3)),
                        tensorboard=bool(run.get("tensorboard", True)),
                        torch_threads=int(run.get("torch_threads", 0)),
+                       device=str(run.get("device", "cpu")),  # runs written before --device ran on the CPU
                        # [algo] repeats the run's risk and cost limit, which are run options
                        algo_overrides=_with_legacy_defaults(run["algo"], {
                            k: v for k, v in data.get("algo", {}).items() if k not in ("risk", "cost_limit")}),
@@ -174,6 +177,25 @@ class TrainConfig:
         except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
             raise CorkitError(f"config '{path}' is unreadable ({type(exc).__name__}: {exc}); "
                               f"restore it or start a new run") from None
+
+
+DEVICES = ("cpu", "cuda", "auto")
+
+
+def resolve_device(name: str):
+    """The torch device of ``--device NAME``: cpu; cuda (a CorkitError line where torch sees no
+    CUDA device); auto (cuda when there is one, else cpu)."""
+    import torch
+
+    if name not in DEVICES:
+        raise CorkitError(f"unknown --device '{name}'; known: {', '.join(DEVICES)}")
+    if name == "cpu" or (name == "auto" and not torch.cuda.is_available()):
+        return torch.device("cpu")
+    if not torch.cuda.is_available():
+        why = "this torch is built without CUDA" if torch.version.cuda is None else "no CUDA device is visible"
+        raise CorkitError(f"--device cuda: CUDA is not available here ({why}; torch {torch.__version__}); "
+                          f"use --device cpu, or auto to take a GPU only where there is one")
+    return torch.device("cuda")
 
 
 # Settings whose default changed after runs were written without them: a config.toml that lacks
@@ -331,7 +353,7 @@ def run_toml(config: TrainConfig, resolved_algo: Any, version: str) -> str:
                 "num_envs": int(config.num_envs), "cost_limit": float(resolved_algo.cost_limit),
                 "checkpoint_every": int(config.checkpoint_every),
                 "keep_checkpoints": int(config.keep_checkpoints), "tensorboard": bool(config.tensorboard),
-                "torch_threads": int(config.torch_threads),
+                "torch_threads": int(config.torch_threads), "device": config.device,
                 "corkit_version": version},
         "algo": algo_table,
         "cor": {"enabled": config.cor.enabled, "store": config.cor.store, "content_hash": config.cor.content_hash,

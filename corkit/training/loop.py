@@ -28,7 +28,7 @@ from corkit.algos.base import OnPolicyAlgorithm
 from corkit.errors import CorkitError
 from corkit.training import checkpoint as ckpt
 from corkit.training.collector import Collector, CollectStats
-from corkit.training.config import TrainConfig, algo_config, run_toml
+from corkit.training.config import TrainConfig, algo_config, resolve_device, run_toml
 from corkit.training.metrics import COLUMNS, MetricsLog
 from corkit.training.runlock import RunLock
 from corkit.training.shaping import PAPER_LAMBDA_RATIO, open_shaper
@@ -49,14 +49,18 @@ def train(config: TrainConfig, callback: Callback | None = None) -> Path:
     return _run(config, None, callback)  # a folder that already holds a run is refused under its lock
 
 
-def resume(run_dir: Path | str, steps: int | None = None, callback: Callback | None = None) -> Path:
-    """Continue the run in ``run_dir`` from its newest checkpoint (optionally to a new ``steps``)."""
+def resume(run_dir: Path | str, steps: int | None = None, callback: Callback | None = None,
+           device: str | None = None) -> Path:
+    """Continue the run in ``run_dir`` from its newest checkpoint (optionally to a new ``steps``,
+    or on another ``device``: checkpoints hold CPU tensors, so a run moves between machines)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise CorkitError(f"cannot resume: run directory '{run_dir}' does not exist")
     config = TrainConfig.from_toml(run_dir / "config.toml", out=str(run_dir))
     if steps is not None:
         config.steps = int(steps)
+    if device is not None:
+        config.device = device
     found = ckpt.list_checkpoints(run_dir)
     if not found:
         raise CorkitError(f"cannot resume '{run_dir}': no checkpoint in {run_dir / 'checkpoints'}; "
@@ -169,7 +173,7 @@ def _start(config: TrainConfig, acfg, collector: Collector, state: dict | None) 
         config.cor.stats_hash = getattr(store, "stats_hash", None)
         config.cor.kernel = getattr(store, "kernel_name", None)
     try:
-        algo = algos.get(config.algo)(collector.obs_dim, collector.act_dim, acfg)
+        algo = algos.get(config.algo)(collector.obs_dim, collector.act_dim, acfg, device=resolve_device(config.device))
     except ValueError as exc:  # a constructor's own check of a hyperparameter (e.g. the multiplier's)
         raise CorkitError(f"invalid hyperparameters for {config.algo}: {str(exc).splitlines()[0]}") from None
     if config.bc.dataset is not None:
