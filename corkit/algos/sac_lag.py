@@ -23,16 +23,17 @@ is solved by alternating:
   episodes against d × their mean length (= d·T for fixed-length episodes). Episode sums are
   accumulated from the rollouts' shaped costs and dones (per-env running sums kept in the
   state across rollouts), so with CoR the constraint is C + λc·CoR ≤ d·T as in the paper.
-  ``multiplier="log"`` (default): the log-space Adam multiplier of PPO-Lag
-  (:class:`~corkit.algos.lagrange.LagrangeMultiplier`, lr 3e-2); ``"pid"``:
-  :class:`~corkit.algos.pid_lagrange.PIDLagrangeMultiplier` (FSRL: Kp 0.05, Ki 0.0005,
-  Kd 0.1, episode-cost units). Episodes that ended during the warm-up (random actions) are
-  not used. Why "log" is the default: on the toy CMDP (40k steps, 2 seeds, the settings of
-  ``tests/unit/test_algos_sac_learning.py``) it met the budget on average (cost 0.237 per
-  step against d = 0.25, reward −0.53 against the optimum −0.5) while the PID multiplier with
-  FSRL's gains stayed at 0.43–0.45: its derivative term follows the noise of a few episodes'
-  costs and its integral gain is small at this episode scale. Which keeps the budget better
-  on point-goal1 is still to be measured.
+  ``multiplier="pid"`` (default): :class:`~corkit.algos.pid_lagrange.PIDLagrangeMultiplier`
+  (FSRL: Kp 0.05, Ki 0.0005, Kd 0.1, episode-cost units); ``"log"``: the log-space Adam
+  multiplier of PPO-Lag (:class:`~corkit.algos.lagrange.LagrangeMultiplier`, lr 3e-2). Why the
+  PID form is the default: stepped once per finished episode, the log-space Adam lags and
+  overshoots — with episode cost 23 (under 25) λ still rose, and after the cost fell from 60 to
+  10 it kept rising for ≈ 40 k steps (``test_the_pid_multiplier_answers_a_falling_cost_at_once_
+  where_log_adam_keeps_rising``), while the PID form's proportional term answers the first
+  measurement after a change. On the toy CMDP (40k steps, 2 seeds) the log form met the budget
+  more closely (cost 0.237 per step against d = 0.25) than PID with FSRL's gains (0.43–0.45),
+  whose integral gain is small at that episode scale; which keeps the budget better on
+  point-goal1 is measured by the off-policy learning checks (issue 25).
 
 **One cost critic, not two.** Clipped double Q fixes the reward critic's overestimation
 (the actor maximises over noisy Q). For a cost critic the mirrored bias is underestimation
