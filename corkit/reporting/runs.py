@@ -49,8 +49,11 @@ COR_SETTINGS = ("mode", "shaping", "kernel", "lambda_r", "lambda_c", "store", "c
                 "stats_hash", "lambda_auto_fraction", "lambda_c_auto", "allow_other_task_store")
 COR_DEFAULTS: dict[str, Any] = {"shaping": "additive"}
 # how a --group-by key reads in a row label: a format for its value, "" for the value alone
+# settings config.toml leaves out when they are None (TOML has no null): absent reads as None,
+# so runs without demonstrations group together (any other absent key is an error: a typo)
+NONE_WHEN_ABSENT = ("bc.dataset", "bc.root", "bc.content_hash")
 KEY_LABELS = {"cost_limit": "d={}", "cor.lambda_r": "λr={}", "cor.lambda_c": "λc={}",
-              "cor.kernel": "", "cor.shaping": ""}
+              "cor.kernel": "", "cor.shaping": "", "bc.dataset": "BC {}"}
 
 
 @dataclass
@@ -115,6 +118,8 @@ class RunRecord:
         node: Any = self.config
         for part in key.split("."):
             if not isinstance(node, dict) or part not in node:
+                if key in NONE_WHEN_ABSENT and isinstance(self.config.get(key.split(".")[0]), dict):
+                    return None
                 raise KeyError(key)
             node = node[part]
         return node

@@ -137,6 +137,21 @@ def test_group_by_keys(four_runs, tmp_path):
         build_report(ReportConfig(runs=[four_runs], group_by=["lr"], out=tmp_path / "r", plots=False))
 
 
+def test_runs_without_demonstrations_group_under_bc_dataset_none(tmp_path):
+    """config.toml leaves out a None bc.dataset (TOML has no null): it reads as None, so runs
+    without demonstrations form one group beside those with them; a typo in the key still fails."""
+    root = tmp_path / "runs"
+    write_run(root, "plain-s0", "sdac", 0, **series(10.0, 14.0, 2.0, 300.0))
+    with_bc = write_run(root, "bc-s0", "sdac", 0, **series(12.0, 9.0, 1.0, 100.0))
+    for d in (root / "plain-s0", with_bc):
+        extra = '\n[bc]\nweight = 0.1\n' + ('dataset = "reward-expert@v1"\n' if d == with_bc else "")
+        (d / "config.toml").write_text((d / "config.toml").read_text() + extra)
+    rep = build_report(ReportConfig(runs=[root], group_by=["algo", "bc.dataset"], out=tmp_path / "r", plots=False))
+    assert [r.label for r in rep.tables[0].rows] == ["SDAC BC reward-expert@v1", "SDAC"]  # runs by name
+    with pytest.raises(CorkitError, match="--group-by key 'bc.datset' is not in"):
+        build_report(ReportConfig(runs=[root], group_by=["bc.datset"], out=tmp_path / "r", plots=False))
+
+
 def test_bad_run_directories(tmp_path):
     with pytest.raises(CorkitError, match="does not exist"):
         runs.discover([tmp_path / "nope"])
