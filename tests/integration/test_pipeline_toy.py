@@ -148,3 +148,11 @@ def test_cli_shows_matrix_stage_names_verbatim(cli):
     res = cli("pipeline", "show", Path(__file__).parents[2] / "pipelines/point-goal.toml")
     assert res.exit_code == 0, res.output
     assert "agent-cor[algo=trc,seed=0]" in res.output and "eval[algo=ppo-lag,seed=2]" in res.output
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).parents[2] / "pipelines").glob("*.toml")))
+def test_every_shipped_pipeline_parses_and_checks_its_options(cli, name):
+    # `pipeline show` parses the file, expands its matrices, resolves @references and checks each
+    # stage's options against its command; a typo in a shipped pipeline fails here, not hours in
+    res = cli("pipeline", "show", Path(__file__).parents[2] / "pipelines" / name)
+    assert res.exit_code == 0, res.output
