@@ -42,11 +42,25 @@ class OnPolicyConfig:
     max_grad_norm: float = 0.0      # 0: no gradient clipping
     stack_critics: bool = False     # fit all critics in one stacked step (corkit.algos.critics)
     normalize_obs: bool = True
+    # When the normaliser starts: "second_iteration" (corkit's, the default) folds each batch in
+    # after its update, so the first update sees raw observations and the second rollout's
+    # inputs jump; "first_batch" (the references start their running statistics on the first
+    # rollout) folds the first batch in before its update. Either way the update's old policy
+    # is recomputed under the statistics it uses (PolicyChange), so its ratios start at 1.
+    normalizer_start: str = "second_iteration"
     cost_limit: float = 0.025       # per-step threshold d; the constraint is J_C ≤ d / (1 − γ)
+
+    def __post_init__(self) -> None:
+        if self.normalizer_start not in NORMALIZER_STARTS:
+            raise ValueError(f"unknown normalizer_start '{self.normalizer_start}'; "
+                             f"known: {', '.join(NORMALIZER_STARTS)}")
 
     @property
     def limit(self) -> float:
         return self.cost_limit / (1.0 - self.gamma)
+
+
+NORMALIZER_STARTS = ("second_iteration", "first_batch")
 
 
 @dataclass
@@ -84,6 +98,7 @@ class OnPolicyAlgorithm:
         self.optimizers: dict[str, torch.optim.Optimizer] = {
             "value": torch.optim.Adam(self.value.parameters(), lr=c.critic_lr)}
         self._phase_s = {"targets_s": 0.0, "critics_s": 0.0}  # this update's, for bench train
+        self._folded_early = False  # this update's batch is in the normaliser already (tensors)
 
     # ----------------------------------------------------------------- acting
     @torch.no_grad()
@@ -121,8 +136,13 @@ class OnPolicyAlgorithm:
         return torch.as_tensor(x, dtype=torch.float32, device=self.device)
 
     def tensors(self, batch: Rollout) -> dict[str, torch.Tensor]:
-        """Normalised flat observations (this iteration's frozen statistics) and actions."""
+        """Normalised flat observations (this iteration's frozen statistics) and actions; with
+        ``normalizer_start="first_batch"`` the first batch is folded in first."""
         t = self.tensor
+        self._folded_early = (self.config.normalize_obs and self.config.normalizer_start == "first_batch"
+                              and float(self.normalizer.count) == 0.0)
+        if self._folded_early:
+            self.normalizer.update(t(batch.flat("obs")))
         with torch.no_grad():
             obs = self.normalizer(t(batch.flat("obs")))
             next_obs = self.normalizer(t(batch.flat("next_obs")))
@@ -172,8 +192,11 @@ class OnPolicyAlgorithm:
         """Nothing to cut: each rollout's GAE ends at the rollout (the contract's hook)."""
 
     def finish_update(self, batch: Rollout) -> None:
-        """Fold this iteration's raw observations into the normaliser (used from the next one)."""
-        self.normalizer.update(torch.as_tensor(batch.flat("obs")).to(self.device))
+        """Fold this iteration's raw observations into the normaliser (used from the next one),
+        unless :meth:`tensors` folded them in already."""
+        if not self._folded_early:
+            self.normalizer.update(torch.as_tensor(batch.flat("obs")).to(self.device))
+        self._folded_early = False
 
     # --------------------------------------------------------- trust region
     def trust_region_step(self, obs: torch.Tensor, actions: torch.Tensor, adv: torch.Tensor,

@@ -43,6 +43,7 @@ class PPOLagConfig(OnPolicyConfig):
     multiplier_lr: float = 3e-2
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.advantage_norm not in ADVANTAGE_NORMS:
             raise ValueError(f"unknown advantage_norm '{self.advantage_norm}'; known: {', '.join(ADVANTAGE_NORMS)}")
         if not self.kl_stop_factor > 0:

@@ -183,6 +183,40 @@ def test_collection_and_update_see_identically_normalised_observations(name):
     assert not torch.equal(algo.normalizer(x), collected)  # the next rollout uses the new statistics
 
 
+@pytest.mark.parametrize("name", ["trc", "ppo-lag", "cpo"])
+def test_normalizer_first_batch_folds_the_first_rollout_in_before_its_update_once(name):
+    """normalizer_start="first_batch": the first update already trains on standardised inputs
+    (per-dimension mean 0, std 1 over the batch, by hand), the batch counts once, and from the
+    second update on each batch is folded in afterwards as by default."""
+    torch.manual_seed(0)
+    algo = make(name, normalizer_start="first_batch")
+    batch, _ = rollout(algo)
+    used = []
+    tensors = algo.tensors
+    algo.tensors = lambda b: (used.append(tensors(b)), used[-1])[1]
+    algo.update(batch)
+    raw = batch.flat("obs").astype(np.float64)
+    expected = (raw - raw.mean(0)) / np.sqrt(raw.var(0) + 1e-8)
+    np.testing.assert_allclose(used[0]["obs"].numpy(), expected, rtol=1e-5, atol=1e-5)
+    assert float(algo.normalizer.count) == batch.num_steps  # once, not twice
+    second, _ = rollout(algo, seed=1)
+    before = {k: v.clone() for k, v in algo.normalizer.state_dict().items()}
+    algo.update(second)
+    first_stats = _frozen(before)
+    assert torch.equal(used[1]["obs"], first_stats(torch.as_tensor(second.flat("obs"))))  # the first batch's
+    assert float(algo.normalizer.count) == 2 * batch.num_steps
+    with pytest.raises(ValueError, match="unknown normalizer_start 'x'; known: second_iteration, first_batch"):
+        make(name, normalizer_start="x")
+
+
+def _frozen(state):
+    from corkit.algos.nets import ObsNormalizer
+
+    norm = ObsNormalizer(state["mean"].numel())
+    norm.load_state_dict(state)
+    return norm
+
+
 def test_ppo_lag_advantage_combinations_by_hand():
     from corkit.algos.ppo_lag import PPOLagConfig, combine_advantages
 
