@@ -20,7 +20,7 @@ import torch
 from corkit.algos import critics, trust_region as tr
 from corkit.algos.buffers import Rollout, gae
 from corkit.algos.contract import policy_phases
-from corkit.algos.nets import (GaussianPolicy, ObsNormalizer, PolicyChange, RolloutActor, ValueNet,
+from corkit.algos.nets import (STD_HEADS, GaussianPolicy, ObsNormalizer, PolicyChange, RolloutActor, ValueNet,
                               load_modules_state, modules_state)
 
 
@@ -30,6 +30,9 @@ class OnPolicyConfig:
     hidden_sizes: tuple[int, ...] = (512, 512)
     activation: str = "relu"
     log_std_init: float = -1.0
+    # "parameter": one log-std vector for every state (corkit's); "state": a linear head on the
+    # policy's last hidden layer (the references' TRC/CPO), starting at log_std_init everywhere
+    std_head: str = "parameter"
     mean_activation: str = "tanh"   # "tanh": policy mean inside the action box; "none": unbounded
     gamma: float = 0.99
     gae_lambda: float = 0.97
@@ -51,6 +54,8 @@ class OnPolicyConfig:
     cost_limit: float = 0.025       # per-step threshold d; the constraint is J_C ≤ d / (1 − γ)
 
     def __post_init__(self) -> None:
+        if self.std_head not in STD_HEADS:
+            raise ValueError(f"unknown std_head '{self.std_head}'; known: {', '.join(STD_HEADS)}")
         if self.normalizer_start not in NORMALIZER_STARTS:
             raise ValueError(f"unknown normalizer_start '{self.normalizer_start}'; "
                              f"known: {', '.join(NORMALIZER_STARTS)}")
@@ -90,7 +95,7 @@ class OnPolicyAlgorithm:
         self.device = torch.device(device)  # the networks' and the update's (rollouts act on the CPU)
         c = config
         self.policy = GaussianPolicy(obs_dim, act_dim, c.hidden_sizes, c.activation, c.log_std_init,
-                                     c.mean_activation).to(self.device)
+                                     c.mean_activation, c.std_head).to(self.device)
         self.normalizer = ObsNormalizer(obs_dim, enabled=c.normalize_obs).to(self.device)
         self.value = ValueNet(obs_dim, c.hidden_sizes, c.activation).to(self.device)
         self.nets: dict[str, torch.nn.Module] = {"policy": self.policy, "normalizer": self.normalizer,

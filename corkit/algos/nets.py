@@ -1,9 +1,11 @@
 """Networks shared by the algorithms: a Gaussian MLP policy, value MLPs, an observation normaliser.
 
 * :class:`GaussianPolicy` — ``obs → mean`` MLP plus a state-independent ``log_std`` vector
-  (initialised to ``log_std_init``, −1 as in TRC). A state-independent std keeps the KL between
-  two policies a closed form of means and one vector, which is what the trust-region Fisher
-  products differentiate. Policies act in the normalised action box [−1, 1]^n; with
+  (initialised to ``log_std_init``, −1 as in TRC), or with ``std_head="state"`` a linear
+  log-std head on the mean's last hidden layer (the references' TRC/CPO policies; weights
+  near 0 and bias ``log_std_init``, so the first policy's std is the same everywhere). Either
+  way the KL between two policies is the closed form of diagonal Gaussians per state, which
+  is what the trust-region Fisher products differentiate. Policies act in the normalised action box [−1, 1]^n; with
   ``mean_activation="tanh"`` (default, like TRC's sigmoid and lppo's tanh outputs) the mean
   stays inside it: an unbounded mean drifts far past the bound while every action beyond it
   is clipped to the same one, and a small-KL step then takes dozens of iterations to bring it
@@ -52,23 +54,39 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "rel
     return nn.Sequential(*layers)
 
 
+STD_HEADS = ("parameter", "state")
+
+
 class GaussianPolicy(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (512, 512),
-                 activation: str = "relu", log_std_init: float = -1.0, mean_activation: str = "tanh"):
+                 activation: str = "relu", log_std_init: float = -1.0, mean_activation: str = "tanh",
+                 std_head: str = "parameter"):
         super().__init__()
         if mean_activation not in ("tanh", "none"):
             raise ValueError(f"unknown mean_activation '{mean_activation}'; known: tanh, none")
+        if std_head not in STD_HEADS:
+            raise ValueError(f"unknown std_head '{std_head}'; known: {', '.join(STD_HEADS)}")
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self.squash = mean_activation == "tanh"
+        self.state_std = std_head == "state"
         self.mean_net = mlp(obs_dim, hidden, act_dim, activation, out_gain=0.01)
-        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+        if self.state_std:
+            self.log_std_head = nn.Linear(self.mean_net[-1].in_features, act_dim)
+            nn.init.orthogonal_(self.log_std_head.weight, gain=0.01)
+            nn.init.constant_(self.log_std_head.bias, float(log_std_init))
+        else:
+            self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(mean, std), both shaped (N, act_dim)."""
-        mean = self.mean_net(obs)
+        if self.state_std:
+            h = self.mean_net[:-1](obs)
+            mean, log_std = self.mean_net[-1](h), self.log_std_head(h)
+        else:
+            mean, log_std = self.mean_net(obs), self.log_std
         if self.squash:
             mean = torch.tanh(mean)
-        std = torch.exp(self.log_std.clamp(-20.0, 2.0)).expand_as(mean)
+        std = torch.exp(log_std.clamp(-20.0, 2.0)).expand_as(mean)
         return mean, std
 
     def distribution(self, obs: torch.Tensor) -> torch.distributions.Normal:
@@ -192,7 +210,12 @@ class RolloutActor:
                 else:
                     self.layers.append(_FAST_ACTIVATIONS.get(type(m), m))
             self.squash = policy.squash
-            self.std = torch.exp(policy.log_std.detach().clamp(-20.0, 2.0)).cpu().numpy().copy()
+            if policy.state_std:  # the std is a function of the last hidden layer, as forward
+                head = policy.log_std_head
+                self.std_layer = (head.weight.detach().cpu(), head.bias.detach().cpu())
+            else:
+                self.std_layer = None
+                self.std = torch.exp(policy.log_std.detach().clamp(-20.0, 2.0)).cpu().numpy().copy()
             self.normalize = normalizer.enabled and float(normalizer.count) != 0.0
             if self.normalize:
                 self.mean = normalizer.mean.cpu().numpy().copy()
@@ -209,12 +232,17 @@ class RolloutActor:
             x = y.astype(np.float32)
         h = torch.from_numpy(np.ascontiguousarray(x))
         with torch.no_grad():
-            for layer in self.layers:
+            for layer in self.layers[:-1]:
                 h = torch.nn.functional.linear(h, *layer) if isinstance(layer, tuple) else layer(h)
+            mean = torch.nn.functional.linear(h, *self.layers[-1])
             if self.squash:
-                h = torch.tanh(h)
-            noise = torch.randn(h.shape, dtype=h.dtype)
-        return h.numpy() + self.std * noise.numpy()
+                mean = torch.tanh(mean)
+            if self.std_layer is None:
+                std = self.std
+            else:
+                std = torch.exp(torch.nn.functional.linear(h, *self.std_layer).clamp(-20.0, 2.0)).numpy()
+            noise = torch.randn(mean.shape, dtype=mean.dtype)
+        return mean.numpy() + std * noise.numpy()
 
 
 def modules_state(nets: dict[str, nn.Module], optimizers: dict[str, torch.optim.Optimizer]) -> dict:

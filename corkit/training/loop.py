@@ -277,7 +277,7 @@ def _save(run: _Run) -> Path:
     if gaussian:
         policy_meta.update(hidden_sizes=list(acfg.hidden_sizes), activation=acfg.activation,
                            log_std_init=float(acfg.log_std_init), mean_activation=acfg.mean_activation,
-                           normalize_obs=bool(acfg.normalize_obs))
+                           std_head=acfg.std_head, normalize_obs=bool(acfg.normalize_obs))
     algo_table = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(acfg).items()}
     payload = {
         "algo": config.algo, "env_id": config.env_id, "policy": policy_meta, "algo_config": algo_table,

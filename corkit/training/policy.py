@@ -57,7 +57,8 @@ class LoadedPolicy:
 
     def _build_gaussian(self, meta: dict, state: dict) -> None:
         self._net = GaussianPolicy(self.obs_dim, self.act_dim, tuple(meta["hidden_sizes"]), meta["activation"],
-                                   meta["log_std_init"], meta["mean_activation"])
+                                   meta["log_std_init"], meta["mean_activation"],
+                                   meta.get("std_head", "parameter"))  # checkpoints before it: the vector
         self._norm = ObsNormalizer(self.obs_dim, enabled=bool(meta["normalize_obs"]))
         self._net.load_state_dict(state["nets"]["policy"])
         self._norm.load_state_dict(state["nets"]["normalizer"])

@@ -91,3 +91,51 @@ def test_value_nets_and_bad_activation():
     assert v(x).shape == (20,) and (s(x) > 0).all()
     with pytest.raises(ValueError, match="unknown activation"):
         mlp(3, (4,), 1, activation="swish")
+
+
+def test_state_dependent_std_head_starts_flat_varies_after_learning_and_keeps_the_vector_default():
+    torch.manual_seed(0)
+    pol = GaussianPolicy(5, 2, (16, 16), std_head="state", log_std_init=-0.3)
+    assert not hasattr(pol, "log_std") and pol.log_std_head.in_features == 16
+    obs = torch.randn(200, 5)  # as normalised observations are
+    with torch.no_grad():
+        mean, std = pol(obs)
+        # weights of gain 0.01, bias −0.3: the first policy's std is exp(−0.3) ≈ 0.74 everywhere
+        np.testing.assert_allclose(std.numpy(), np.exp(-0.3), rtol=0.05)
+        # the mean is the same network's as without the head (the head reads its last hidden layer)
+        hidden = pol.mean_net[:-1](obs)
+        assert torch.equal(mean, torch.tanh(pol.mean_net[-1](hidden)))
+        assert torch.equal(std, torch.exp(pol.log_std_head(hidden).clamp(-20.0, 2.0)))
+        pol.log_std_head.weight.normal_(0.0, 0.5)
+        assert float(pol(obs)[1].std(0).min()) > 0.05  # now it depends on the state
+    plain = GaussianPolicy(5, 2, (16, 16))
+    assert "log_std" in dict(plain.named_parameters()) and not hasattr(plain, "log_std_head")
+    with pytest.raises(ValueError, match="unknown std_head 'net'; known: parameter, state"):
+        GaussianPolicy(5, 2, std_head="net")
+
+
+def test_trust_region_step_with_a_state_dependent_std_stays_inside_the_kl_ball():
+    """TRC's update differentiates the KL through the std head too: after one update on the toy
+    CMDP the head has moved and the KL to the old policy is within max_kl (the line search's test)."""
+    from corkit.algos.buffers import RolloutBuffer
+    from corkit.algos.trc import TRC, TRCConfig
+    from corkit.training.collector import Collector
+
+    torch.manual_seed(0)
+    algo = TRC(2, 1, TRCConfig(n_steps=200, hidden_sizes=(16, 16), value_epochs=3, cost_limit=0.25,
+                               std_head="state", log_std_init=-0.3, max_kl=0.01))
+    col = Collector("toy-cmdp", 2, 0)
+    buf = RolloutBuffer(100, 2, 2, 1)
+    col.collect(algo, buf)
+    col.close()
+    batch = buf.rollout()
+    head_before = algo.policy.log_std_head.weight.detach().clone()
+    obs = algo.tensors(batch)["obs"]
+    with torch.no_grad():
+        old_mean, old_std = algo.policy(obs)
+    stats = algo.update(batch)
+    with torch.no_grad():
+        new_mean, new_std = algo.policy(obs)
+    assert not torch.equal(algo.policy.log_std_head.weight, head_before)
+    assert float(gaussian_kl(old_mean, old_std, new_mean, new_std)) <= 0.01 * 1.0001
+    assert np.isfinite(stats["kl"])

@@ -36,6 +36,7 @@ RUNS = {  # name: (algo, steps, algo overrides, trained with CoR)
     "sdac": ("sdac", 400, TINY_SDAC, False),
     "sac-lag": ("sac-lag", 300, TINY_SAC, False),
     "trc-cor": ("trc", 200, TINY_ON, True),
+    "trc-state-std": ("trc", 200, {**TINY_ON, "std_head": "state"}, False),  # the checkpoint's meta rebuilds it
 }
 
 

@@ -16,24 +16,31 @@ from corkit.training import collector as collector_mod
 from corkit.training import metrics as metrics_mod
 
 
-def _algo(hidden=(32, 32), activation="relu", normalize=True, fitted=True, mean_activation="tanh"):
+def _algo(hidden=(32, 32), activation="relu", normalize=True, fitted=True, mean_activation="tanh",
+          std_head="parameter"):
     torch.manual_seed(3)
     algo = PPOLag(7, 3, PPOLagConfig(hidden_sizes=hidden, activation=activation, normalize_obs=normalize,
-                                     mean_activation=mean_activation))
+                                     mean_activation=mean_activation, std_head=std_head))
+    if std_head == "state":  # a head that has learnt something: the std differs from state to state
+        with torch.no_grad():
+            algo.policy.log_std_head.weight.normal_(0.0, 0.3)
     if fitted:  # a normaliser with statistics far from the identity, as after some iterations
         algo.normalizer.update(torch.randn(500, 7, dtype=torch.float64) * 4.0 + 2.0)
     return algo
 
 
-@pytest.mark.parametrize("hidden,activation,normalize,fitted,mean_activation", [
-    ((32, 32), "relu", True, True, "tanh"),
-    ((64, 64), "tanh", True, True, "none"),
-    ((16,), "elu", True, False, "tanh"),      # normaliser still empty: identity
-    ((32, 32), "relu", False, True, "tanh"),  # normalisation off
+@pytest.mark.parametrize("hidden,activation,normalize,fitted,mean_activation,std_head", [
+    ((32, 32), "relu", True, True, "tanh", "parameter"),
+    ((64, 64), "tanh", True, True, "none", "parameter"),
+    ((16,), "elu", True, False, "tanh", "parameter"),      # normaliser still empty: identity
+    ((32, 32), "relu", False, True, "tanh", "parameter"),  # normalisation off
+    ((32, 32), "relu", True, True, "tanh", "state"),       # a state-dependent std
+    ((16,), "tanh", True, True, "none", "state"),
 ])
 @pytest.mark.parametrize("batch", [1, 4, 9])
-def test_rollout_actor_equals_act_bit_for_bit(hidden, activation, normalize, fitted, mean_activation, batch):
-    algo = _algo(hidden, activation, normalize, fitted, mean_activation)
+def test_rollout_actor_equals_act_bit_for_bit(hidden, activation, normalize, fitted, mean_activation, std_head,
+                                              batch):
+    algo = _algo(hidden, activation, normalize, fitted, mean_activation, std_head)
     obs = (np.random.default_rng(0).normal(size=(50, batch, 7)) * 30.0).astype(np.float32)  # some clip
     obs[3, 0, 2] = np.nan  # a NaN goes through both paths alike
     torch.manual_seed(11)
