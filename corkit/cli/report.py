@@ -41,8 +41,9 @@ def report_command(
     from corkit.reporting import claims as claims_mod
 
     for t in report.tables:
-        for line in claims_mod.verdicts(t, report.comparisons.get(t.env, [])):
-            console.print(f"What CoR did: {line}", highlight=False, soft_wrap=True)
+        comps = report.comparisons.get(t.env, [])
+        for comp, line in zip(comps, claims_mod.verdicts(t, comps)):
+            console.print(f"{claims_mod.verdict_heading(t, comp)}: {line}", highlight=False, soft_wrap=True)
     for warning in report.warnings:
         console.print(f"[yellow]warning:[/] {warning}", highlight=False)
     for line in report.payload.get("scope", []):  # what these runs can and cannot show

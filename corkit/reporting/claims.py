@@ -186,6 +186,14 @@ def verdict(comp: dict[str, Any], labels: dict[str, str], n: tuple[int, int]) ->
     return f"{comp['label']} vs {comp['base']} ({n[0]} vs {n[1]} seeds): " + "; ".join(parts)
 
 
+def verdict_heading(table: Table, comp: dict[str, Any]) -> str:
+    """"What CoR did" for a cell trained with CoR; "What the change did" for one without it
+    (the tighter-threshold control, a changed setting): it is not CoR's effect."""
+    row = next((r for r in table.rows if r.label == comp["label"]), None)
+    cor = row.settings.get("cor") if row is not None else None
+    return "What CoR did" if isinstance(cor, tuple) and cor[0] else "What the change did"
+
+
 def verdicts(table: Table, comparisons: list[dict[str, Any]]) -> list[str]:
     labels, seeds = _labels(table), {r.label: r.n for r in table.rows if r.kind == "agent"}
     return [verdict(c, labels, (seeds.get(c["label"], 0), seeds.get(c["base"], 0))) for c in comparisons]

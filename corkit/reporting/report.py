@@ -246,8 +246,11 @@ def render_markdown(tables: list[Table], figures: dict[str, list[tuple[str, Path
             parts += ["", f"### {table.env}: mean [95% CI] over seeds", "",
                       claims_mod.markdown_intervals(table)]
         if comparisons.get(table.env):
-            parts += ["", "What CoR did (Δ with its 95% Welch interval over seeds):", ""]
-            parts += [f"- {line}" for line in claims_mod.verdicts(table, comparisons[table.env])]
+            parts += ["", "What CoR did, and what each change without CoR did (Δ with its 95% Welch "
+                      "interval over seeds):", ""]
+            comps = comparisons[table.env]
+            parts += [f"- {line}" + ("" if claims_mod.verdict_heading(table, comp) == "What CoR did" else " (no CoR)")
+                      for comp, line in zip(comps, claims_mod.verdicts(table, comps))]
             parts += ["", f"### {table.env}: vs base", "",
                       "Δ = cell − base (difference of the means over seeds) with its 95% Welch "
                       "interval; Δ % = Δ / |base|; t, df, p: Welch's test (two-sided).", "",

@@ -41,6 +41,10 @@ def test_claim_table_from_the_command_line(cli, tmp_path):
     line = next(x for x in res.output.splitlines() if x.startswith("What CoR did: TRC+CoR paper additive"))
     assert "(3 vs 3 seeds)" in line and "Cost (≤ 12.5) -41.67 %, Δ -10 [" in line and "(excludes 0)" in line
     assert f"- {line[len('What CoR did: '):]}" in (out / "report.md").read_text()
+    # the tighter-threshold control has no CoR: its line does not claim to be CoR's effect
+    control = next(x for x in res.output.splitlines() if "TRC d=0.0204 vs TRC d=0.025" in x)
+    assert control.startswith("What the change did: TRC d=0.0204 vs TRC d=0.025")
+    assert f"- {control[len('What the change did: '):]} (no CoR)" in (out / "report.md").read_text()
 
 
 def test_baseline_mistakes_are_one_line(cli, tmp_path):
