@@ -46,14 +46,22 @@ def worktree(rev: str, work: Path) -> Path:
 
 
 def bench(tree: Path, algo: str, args: argparse.Namespace) -> dict:
-    cmd = [sys.executable, "-c", "from corkit.cli.main import main; main()", "bench", "train",
+    # -P and cwd=tree: with -c, Python would put the working directory first on sys.path, and
+    # the checkout the script was started from would shadow PYTHONPATH's tree
+    cmd = [sys.executable, "-P", "-c", "from corkit.cli.main import main; main()", "bench", "train",
            "--algo", algo, "--hidden", str(args.hidden), "--steps", str(args.steps),
            "--threads", "1", "--seed", "0", "--json", "--set", f"warmup_steps={args.warmup}"]
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1")
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tree)
+    if not out.stderr and not out.stdout:
+        raise SystemExit(f"{tree.name} {algo}: bench printed nothing")
     if out.returncode != 0:
         raise SystemExit(f"{tree.name} {algo}: bench failed: {out.stderr.strip().splitlines()[-1:]}")
     result = json.loads(out.stdout)
+    probe = subprocess.run([sys.executable, "-P", "-c", "import corkit; print(corkit.__file__)"], env=env,
+                           capture_output=True, text=True, cwd=tree).stdout.strip()
+    if not probe.startswith(str(tree)):
+        raise SystemExit(f"{tree.name}: corkit imported from {probe}, not from the tree")
     with open(args.work / f"{tree.name}-{algo}.jsonl", "a") as fh:
         fh.write(json.dumps(result) + "\n")
     return result

@@ -33,11 +33,12 @@ HERE = Path(__file__).resolve().parents[1]
 
 def run_corkit(args: argparse.Namespace, work: Path) -> dict[str, float]:
     out = work / "corkit-sac-lag"
-    cmd = [sys.executable, "-c", "from corkit.cli.main import main; main()", "train", "--algo", "sac-lag",
+    cmd = [sys.executable, "-P", "-c", "from corkit.cli.main import main; main()", "train", "--algo", "sac-lag",
            "--env", "point-goal1", "--steps", str(args.steps), "--num-envs", "1", "--threads", "1",
            "--seed", "0", "--out", str(out), "--no-tensorboard",
            "--set", f"hidden_sizes=[{args.hidden}, {args.hidden}]", "--set", f"warmup_steps={args.warmup}"]
-    done = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=HERE,
+                          env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(HERE)))  # this checkout
     if done.returncode != 0:
         raise SystemExit(f"corkit train failed: {done.stderr.strip().splitlines()[-1:]}")
     rows = list(csv.DictReader(open(out / "metrics.csv")))
