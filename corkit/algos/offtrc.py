@@ -23,7 +23,8 @@ TRC's constrained step on replayed data. Per update (every ``n_steps`` collected
    ε + sqrt(K·ε) ≤ δ (= max_kl), i.e. ε = δ − (sqrt(K·(δ + K/4)) − K/2) (:func:`shrunk_max_kl`);
    the dual and the line search both use ε.
 4. **Critics.** ``value_epochs`` full-batch Adam steps each: ½(V − G)², ½(V_c − G_c)²,
-   ½(σ − sqrt(H⁺))² (with ``stack_critics`` all three as one stacked network a step).
+   ½(σ − sqrt(H⁺))² (with ``stack_critics``, off by default here, all three as one stacked
+   network a step).
 
 The policy is the tanh-Gaussian of :mod:`corkit.algos.squashed` (the reference: a Gaussian
 with a sigmoid mean in a [0, 1] box, clipped actions). Ratios and KLs of squashed Gaussians
@@ -66,6 +67,11 @@ class OffTRCConfig(SquashedTrustRegionConfig):
     log_std_init: float = -0.3
     risk: float = 0.25             # Safe CoR's setting for OffTRC (§V-A); the OffTRC code defaults to 0.125
     trace_clip: float = 1.0        # ρ = min(π/μ, trace_clip)
+    # One by one, not stacked: OffTRC's three critics fit the whole replay batch each step, where a
+    # batched product is arithmetic-bound and slower (64×64, point-goal1, bench train, three
+    # alternating pairs, one thread: critics 0.22–0.35 s an update one by one, 0.25–0.45 s
+    # stacked); SDAC's four quantile MLPs still gain from stacking (0.58–0.66 s against 0.63–0.72)
+    stack_critics: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()

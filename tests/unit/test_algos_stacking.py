@@ -218,3 +218,10 @@ def test_a_nan_in_a_stacked_critic_names_that_critic():
         algo.cost_critic.critics[1][0].weight[0, 0] = math.nan
     with pytest.raises(CorkitError, match="NaN/inf in the cost_critic loss"):
         algo.update(SegmentCollector().collect(algo, 50))
+
+
+def test_the_stacking_defaults_follow_the_measurement():
+    # SDAC's four quantile MLPs fit faster stacked; OffTRC's three whole-batch critics slower
+    # (offtrc.py's comment at the default has the numbers)
+    assert algos.get("sdac").Config().stack_critics is True
+    assert algos.get("offtrc").Config().stack_critics is False
