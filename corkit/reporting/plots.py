@@ -120,7 +120,10 @@ def learning_curves(groups: Sequence[tuple[str, Sequence[RunRecord]]], env: str,
             legend.setdefault(text, handle)
     handles, labels = list(legend.values()), list(legend)
     if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncols=min(3, len(handles)), frameon=False)
+        # as many columns as the longest label leaves room for (≈ 150 characters across the
+        # figure): long cell labels in three columns ran off both edges
+        cols = max(1, min(3, len(handles), 150 // (max(len(t) for t in labels) + 6)))
+        fig.legend(handles, labels, loc="outside lower center", ncols=cols, frameon=False)
     fig.suptitle(f"{title or env}: {spread_caption([len(runs) for _, runs in groups])}")
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = out_dir / f"learning_curves_{slug(name or env)}"
