@@ -45,6 +45,15 @@ def worktree(rev: str, work: Path) -> Path:
     return path
 
 
+def check_imports_from(tree: Path) -> None:
+    """Once per tree: the interpreter, run as :func:`bench` runs it, imports corkit from ``tree``."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    probe = subprocess.run([sys.executable, "-P", "-c", "import corkit; print(corkit.__file__)"], env=env,
+                           capture_output=True, text=True, cwd=tree).stdout.strip()
+    if not probe.startswith(str(tree)):
+        raise SystemExit(f"{tree.name}: corkit imported from {probe}, not from the tree")
+
+
 def bench(tree: Path, algo: str, args: argparse.Namespace) -> dict:
     # -P and cwd=tree: with -c, Python would put the working directory first on sys.path, and
     # the checkout the script was started from would shadow PYTHONPATH's tree
@@ -58,10 +67,6 @@ def bench(tree: Path, algo: str, args: argparse.Namespace) -> dict:
     if out.returncode != 0:
         raise SystemExit(f"{tree.name} {algo}: bench failed: {out.stderr.strip().splitlines()[-1:]}")
     result = json.loads(out.stdout)
-    probe = subprocess.run([sys.executable, "-P", "-c", "import corkit; print(corkit.__file__)"], env=env,
-                           capture_output=True, text=True, cwd=tree).stdout.strip()
-    if not probe.startswith(str(tree)):
-        raise SystemExit(f"{tree.name}: corkit imported from {probe}, not from the tree")
     with open(args.work / f"{tree.name}-{algo}.jsonl", "a") as fh:
         fh.write(json.dumps(result) + "\n")
     return result
@@ -87,6 +92,8 @@ def main() -> None:
     args = p.parse_args()
     work = args.work = args.work or Path(tempfile.mkdtemp(prefix="corkit-ab-"))
     trees = {"old": worktree(args.old, work), "new": worktree(args.new, work) if args.new else HERE}
+    for tree in trees.values():
+        check_imports_from(tree)
     console = Console(width=200)
     table = Table(title=f"bench train, {args.hidden}×{args.hidden}, {args.steps} steps "
                         f"({args.warmup} warm-up), {args.repeats} alternating repeats, 1 thread")
