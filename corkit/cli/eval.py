@@ -53,6 +53,7 @@ def eval_command(
     checkpoint: Annotated[Optional[Path], typer.Option("--checkpoint", help="A checkpoint file instead of a run.")] = None,
     dataset: Annotated[Optional[str], typer.Option("--dataset", help="Evaluate recorded episodes of NAME@V per expert kind.")] = None,
     datasets_root: Annotated[Optional[Path], typer.Option("--datasets-root", help="Datasets folder (default $CORKIT_DATASETS or ./datasets).")] = None,
+    random: Annotated[bool, typer.Option("--random", help="A uniform random policy on --env (the reference a trained policy must beat).")] = False,
     env: Annotated[Optional[str], typer.Option("--env", help="Task to evaluate on (default: the policy's own): a task id or MODULE:FACTORY.")] = None,
     episodes: Annotated[int, typer.Option("--episodes", "-n", help="Episodes to run (each of the task's length).")] = 100,
     deterministic: Annotated[bool, typer.Option("--deterministic/--stochastic", help="Mean action or sampled actions.")] = True,
@@ -69,7 +70,7 @@ def eval_command(
     tasks, reaching its success_goals goals in one episode. Writes RUN/eval.json
     (RUN/eval-TASK.json with --env).
     """
-    cfg = EvalConfig(run=run, checkpoint=checkpoint, dataset=dataset, datasets_root=datasets_root, env=env, episodes=episodes,
+    cfg = EvalConfig(run=run, checkpoint=checkpoint, dataset=dataset, random=random, datasets_root=datasets_root, env=env, episodes=episodes,
                      deterministic=deterministic, seed=seed, num_envs=num_envs, out=out,
                      write_run_file=save)
     to_stdout = json_out
@@ -106,7 +107,7 @@ def eval_command(
         subjects = {EXPERT_LABELS.get(k, k): v for k, v in payload["experts"].items()}
         _print_table(f"dataset {dataset} on {payload['env']}", subjects, limit)
     else:
-        name = Path(payload["run"] or payload["checkpoint"]).name
+        name = "random" if random else Path(payload["run"] or payload["checkpoint"]).name
         mode = "deterministic" if payload["deterministic"] else "stochastic"
         _print_table(f"{name} on {payload['env']} ({payload['episodes']} episodes × "
                      f"{payload['episode_length']} steps, {mode}, seed {payload['seed']})",

@@ -74,6 +74,37 @@ class EvalResult:
         }
 
 
+class UniformRandomPolicy:
+    """Actions drawn uniformly from the task's action box, one generator seeded per evaluation:
+    the reference a trained policy must beat (``corkit eval --random --env TASK``)."""
+
+    policy_id = "uniform-random"
+    content_hash = None
+
+    def __init__(self, env_id: str) -> None:
+        env = make(env_id)
+        try:
+            self.env_id = env_id
+            self.obs_dim = int(np.prod(env.observation_space.shape))
+            self.act_dim = int(np.prod(env.action_space.shape))
+            self._low = np.asarray(env.action_space.low, dtype=np.float64).reshape(-1)
+            self._high = np.asarray(env.action_space.high, dtype=np.float64).reshape(-1)
+        finally:
+            env.close()
+        if not (np.isfinite(self._low).all() and np.isfinite(self._high).all()):
+            raise CorkitError(f"task '{env_id}' has an unbounded action space; a uniform random "
+                              f"policy needs a finite box")
+        self._rng = np.random.default_rng(0)
+
+    def seed(self, seed: int) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        # ``deterministic`` has no meaning here: a uniform policy has no mean action to take
+        rows = np.asarray(obs).reshape(-1, self.obs_dim).shape[0]
+        return self._rng.uniform(self._low, self._high, size=(rows, self.act_dim)).astype(np.float32)
+
+
 def _check_dims(policy: Policy, env_id: str, obs_dim: int, act_dim: int) -> None:
     where = f"policy '{getattr(policy, 'policy_id', '?')}' (trained on '{getattr(policy, 'env_id', '?')}')"
     if int(policy.obs_dim) != obs_dim:

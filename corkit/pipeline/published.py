@@ -25,6 +25,7 @@ is retrained, and so is a cell that was never published.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import shutil
@@ -36,6 +37,7 @@ from corkit.errors import CorkitError
 from corkit.pipeline.stage import Pipeline, Stage
 
 RECORD = "published.json"
+LOCK = ".published.lock"  # held while the record is rewritten (not committed)
 RUN_FILES = ("config.toml", "metrics.csv")  # what a train stage publishes from its run folder
 PUBLISHED_COMMANDS = ("train", "eval")
 CONSUMERS_WITHOUT_FILES = ("report",)  # reads only what is published
@@ -79,16 +81,19 @@ class Published:
         self.pipe, self.dir = pipe, Path(pipe.results)
         self.keys = portable_keys(pipe)
         self.path = self.dir / RECORD
-        self.stages: dict[str, dict[str, Any]] = {}
-        if self.path.exists():
-            try:
-                stages = json.loads(self.path.read_text())["stages"]
-                if not isinstance(stages, dict):
-                    raise ValueError("'stages' is not a table")
-                self.stages = stages
-            except (OSError, ValueError, KeyError, TypeError) as exc:
-                raise CorkitError(f"unreadable results record '{self.path}' ({type(exc).__name__}); restore it "
-                                  f"from git (git checkout -- {self.path}) or delete it to publish anew") from None
+        self.stages: dict[str, dict[str, Any]] = self._read()
+
+    def _read(self) -> dict[str, dict[str, Any]]:
+        if not self.path.exists():
+            return {}
+        try:
+            stages = json.loads(self.path.read_text())["stages"]
+            if not isinstance(stages, dict):
+                raise ValueError("'stages' is not a table")
+            return stages
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise CorkitError(f"unreadable results record '{self.path}' ({type(exc).__name__}); restore it "
+                              f"from git (git checkout -- {self.path}) or delete it to publish anew") from None
 
     def files(self, stage: Stage, output: str | None) -> dict[str, Path] | None:
         """relative path → local file of what ``stage`` publishes; None when it publishes nothing
@@ -119,8 +124,16 @@ class Published:
             dest = self.dir / rel
             dest.parent.mkdir(parents=True, exist_ok=True)
             fsio.write_bytes(dest, src.read_bytes())
-        self.stages[name] = entry
-        fsio.write_json(self.path, {"stages": self.stages}, indent=1, sort_keys=True)
+        # Two pipelines may publish into one folder at once (two targets of a sweep, side by
+        # side): each rewrites the record from what is on disk now, under a lock, so neither
+        # drops the entries the other wrote since it started.
+        with open(self.dir / LOCK, "a+") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                self.stages = {**self._read(), name: entry}
+                fsio.write_json(self.path, {"stages": self.stages}, indent=1, sort_keys=True)
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
         return True
 
     def _intact(self, entry: dict[str, Any]) -> bool:

@@ -44,6 +44,15 @@ def test_eval_json_to_stdout_is_deterministic(cli, run_dir):
     assert pa["per_episode"] == pb["per_episode"] and not (run_dir / "eval.json").exists()
 
 
+def test_eval_random_policy_on_a_task(cli, tmp_path):
+    res = cli("eval", "--random", "--env", "toy-cmdp", "-n", "4", "--seed", "3", "--out", tmp_path / "r.json")
+    assert res.exit_code == 0, res.output
+    assert "random on toy-cmdp (4 episodes × 50 steps, stochastic, seed 3)" in res.output
+    payload = json.loads((tmp_path / "r.json").read_text())
+    assert payload["policy_id"] == "uniform-random" and payload["episodes"] == 4
+    assert "--random needs --env TASK" in one_error_line(cli("eval", "--random"))
+
+
 def test_eval_bad_inputs(cli, run_dir, tmp_path):
     assert "--episodes must be at least 1 (got 0)" in one_error_line(cli("eval", "--run", run_dir, "--episodes", "0"))
     (tmp_path / "bare" / "checkpoints").mkdir(parents=True)

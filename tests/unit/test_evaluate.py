@@ -249,6 +249,38 @@ def test_run_without_checkpoints_and_missing_sources(tmp_path):
         run_eval(EvalConfig(run=tmp_path / "empty", episodes=0))
 
 
+def test_random_policy_matches_a_hand_rollout_of_uniform_draws(tmp_path):
+    """``--random``: one generator seeded with the evaluation's seed, drawn uniformly in the
+    action box step after step (one env: episode 0's steps, then episode 1's)."""
+    out = tmp_path / "random.json"
+    payload = run_eval(EvalConfig(random=True, env="toy-cmdp", episodes=2, seed=9, num_envs=1,
+                                  out=out)).payload
+    env = envs.make("toy-cmdp")
+    rng = np.random.default_rng(9)
+    low, high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
+    for episode in range(2):
+        env.reset(seed=episode_seed(9, episode))
+        total = 0.0
+        for _ in range(50):
+            a = rng.uniform(low, high, size=(1, 1)).astype(np.float32)
+            assert low[0] <= a[0, 0] <= high[0]
+            _, r, *_ = env.step(a[0])
+            total += r
+        assert payload["per_episode"][episode]["reward"] == pytest.approx(total, abs=1e-6)
+    assert payload["policy_id"] == "uniform-random" and payload["deterministic"] is False
+    assert payload["checkpoint"] is None and payload["run"] is None
+    assert json.loads(out.read_text())["per_episode"] == payload["per_episode"]
+    again = run_eval(EvalConfig(random=True, env="toy-cmdp", episodes=2, seed=9, num_envs=1)).payload
+    assert again["per_episode"] == payload["per_episode"]
+
+
+def test_random_policy_needs_a_task_and_is_one_source():
+    with pytest.raises(CorkitError, match="--random needs --env TASK"):
+        run_eval(EvalConfig(random=True, episodes=1))
+    with pytest.raises(CorkitError, match="exactly one of .*--random"):
+        run_eval(EvalConfig(random=True, env="toy-cmdp", dataset="demos@1", episodes=1))
+
+
 # ------------------------------------------------------------------ datasets
 
 

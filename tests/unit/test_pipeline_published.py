@@ -111,7 +111,7 @@ def test_finished_runs_publish_their_small_files(sweep, tmp_path):
     run(sweep)
     results = tmp_path / "results"
     assert sorted(str(p.relative_to(results)) for p in results.rglob("*") if p.is_file()) == [
-        "expert/config.toml", "expert/metrics.csv", "published.json",
+        ".published.lock", "expert/config.toml", "expert/metrics.csv", "published.json",
         "runs/cell-s0/config.toml", "runs/cell-s0/eval.json", "runs/cell-s0/metrics.csv",
         "runs/cell-s1/config.toml", "runs/cell-s1/eval.json", "runs/cell-s1/metrics.csv"]  # no checkpoints
     record = json.loads((results / "published.json").read_text())["stages"]
@@ -176,6 +176,22 @@ def test_portable_keys_ignore_the_root_and_follow_upstream(sweep, tmp_path):
     assert portable_keys(a) == portable_keys(pl.load(moved, commands=t))
     changed = portable_keys(pl.load(sweep, commands=t, overrides=["expert.out=elsewhere"]))
     assert changed["cell[seed=0]"] != portable_keys(a)["cell[seed=0]"]  # upstream changed
+
+
+def test_two_publishers_into_one_folder_keep_each_others_entries(sweep, tmp_path):
+    """Two targets of one sweep run side by side: each loaded the record before the other wrote;
+    the record ends with both entries (each rewrite starts from the file, not from memory)."""
+    run(sweep)
+    record = tmp_path / "results" / "published.json"
+    full = json.loads(record.read_text())["stages"]
+    record.write_text(json.dumps({"stages": {}}))
+    pipe = pl.load(sweep, commands=_table())
+    first, second = Published(pipe), Published(pipe)  # both see an empty record
+    root = tmp_path / "machine-a"
+    assert first.publish("cell[seed=0]", str(root / "runs" / "cell-s0"))
+    assert second.publish("cell[seed=1]", str(root / "runs" / "cell-s1"))
+    merged = json.loads(record.read_text())["stages"]
+    assert merged == {k: full[k] for k in ("cell[seed=0]", "cell[seed=1]")}
 
 
 def test_an_unreadable_record_is_one_line(sweep, tmp_path):
