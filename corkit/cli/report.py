@@ -16,6 +16,7 @@ def report_command(
     out: Annotated[Path, typer.Option("--out", help="Folder for report.md, report.json and the plots.")] = Path("report"),
     dataset: Annotated[List[str], typer.Option("--dataset", help="Add expert rows from a dataset NAME@V (repeatable).")] = [],
     datasets_root: Annotated[Optional[Path], typer.Option("--datasets-root", help="Datasets folder (default $CORKIT_DATASETS or ./datasets).")] = None,
+    reference: Annotated[List[Path], typer.Option("--reference", help="Add a reference row from a corkit eval payload (eval.json), e.g. corkit eval --random's (repeatable).")] = [],
     baseline: Annotated[List[str], typer.Option("--baseline", help="KEY=VALUE a baseline row meets (repeatable, all must hold; keys as in --group-by, e.g. cor=false, cost_limit=0.025): every other row is compared with its algorithm's baseline (Welch: Δ, 95% CI, t, p, %).")] = [],
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Draw learning curves (PNG and SVG).")] = True,
     json_out: Annotated[bool, typer.Option("--json", help="Print report.json instead of the tables.")] = False,
@@ -31,6 +32,7 @@ def report_command(
 
     cfg = ReportConfig(runs=list(runs), group_by=[k.strip() for k in group_by.split(",") if k.strip()],
                        out=out, datasets=list(dataset), datasets_root=datasets_root, plots=plots,
+                       references=list(reference),
                        baseline=list(baseline))
     report = build_report(cfg)
     if json_out:

@@ -18,6 +18,8 @@ The cost column's budget is ``d · T``: ``d`` is the runs' ``cost_limit`` when t
 
 from __future__ import annotations
 
+import json
+
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +44,7 @@ class ReportConfig:
     out: Path = Path("report")
     datasets: list[str] = field(default_factory=list)
     datasets_root: Path | None = None
+    references: list[Path] = field(default_factory=list)  # eval.json files shown as reference rows
     plots: bool = True
     baseline: list[str] = field(default_factory=list)  # KEY=VALUE conditions of the baseline rows
 
@@ -122,6 +125,21 @@ def build_report(cfg: ReportConfig) -> Report:
         raise
 
 
+def _read_reference(path: Path) -> dict[str, Any]:
+    """A ``corkit eval`` payload (eval.json), checked enough to make a row of it."""
+    if not path.is_file():
+        raise CorkitError(f"reference '{path}' does not exist; write it with corkit eval "
+                          f"(e.g. corkit eval --random --env TASK --out {path})")
+    try:
+        payload = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise CorkitError(f"reference '{path}' is not readable JSON ({type(exc).__name__})") from None
+    if not isinstance(payload, dict) or not str(payload.get("schema", "")).startswith("corkit.eval/") \
+            or not isinstance(payload.get("env"), str) or not isinstance(payload.get("episodes"), int):
+        raise CorkitError(f"reference '{path}' is not a corkit eval.json (no eval schema, env and episodes)")
+    return payload
+
+
 def _build_report(cfg: ReportConfig) -> Report:
     if not cfg.runs:
         raise CorkitError("give at least one run directory")
@@ -145,6 +163,12 @@ def _build_report(cfg: ReportConfig) -> Report:
             warnings.append(f"dataset '{ref}' is on '{env}', which none of the runs trained on")
             envs.append(env)
         experts.setdefault(env, []).extend(tables_mod.expert_rows(ref, payload))
+    for path in cfg.references:
+        payload = _read_reference(Path(path))
+        if payload["env"] not in envs:
+            warnings.append(f"reference '{path}' is on '{payload['env']}', which none of the runs trained on")
+            envs.append(payload["env"])
+        experts.setdefault(payload["env"], []).append(tables_mod.reference_row(str(path), payload))
 
     tables: list[Table] = []
     figures: list[Path] = []
@@ -180,6 +204,7 @@ def _build_report(cfg: ReportConfig) -> Report:
         "group_by": list(cfg.group_by),
         "runs": [str(r.path) for r in records],
         "datasets": list(cfg.datasets),
+        "references": [str(p) for p in cfg.references],
         "final_window": FINAL_WINDOW,
         "baseline": list(cfg.baseline),
         "shared_settings": {k: v for k, v in shared.items()},

@@ -28,6 +28,7 @@ The ``n`` column names what each row averages: ``3 seeds`` (agents: ± = std ove
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -195,17 +196,33 @@ def agent_row(members: Sequence[RunRecord], keys: Sequence[str], warnings: list[
 EXPERT_LABELS = {"reward_expert": "Reward expert", "safe_expert": "Safe expert", "human": "Human"}
 
 
+def _episode_cells(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Cells of a summary over episodes (± and the interval are over episodes, not seeds)."""
+    return {c.key: {"mean": (summary.get(c.key) or {}).get("mean"),
+                    "std": (summary.get(c.key) or {}).get("std"), "n": summary["episodes"],
+                    "ci95": (summary.get(c.key) or {}).get("ci95")}
+            for c in COLUMNS}
+
+
 def expert_rows(ref: str, payload: dict[str, Any]) -> list[Row]:
     """Rows of a dataset evaluation payload (``corkit.evaluate.experts.evaluate_dataset``)."""
     rows = []
     for kind, summary in payload["experts"].items():
-        cells = {c.key: {"mean": (summary.get(c.key) or {}).get("mean"),
-                         "std": (summary.get(c.key) or {}).get("std"), "n": summary["episodes"],
-                         "ci95": (summary.get(c.key) or {}).get("ci95")}  # over episodes
-                 for c in COLUMNS}
         label = f"{EXPERT_LABELS.get(kind, f'Expert {kind}')} ({ref})"
-        rows.append(Row(label, "expert", ("expert",), int(summary["episodes"]), ref, cells))
+        rows.append(Row(label, "expert", ("expert",), int(summary["episodes"]), ref, _episode_cells(summary)))
     return rows
+
+
+def reference_row(path: str, payload: dict[str, Any]) -> Row:
+    """A reference row from one ``corkit eval`` payload (``--random``: "Random policy"); like an
+    expert row it is shown beside the agents and never marked best."""
+    if payload.get("policy_id") == "uniform-random":
+        name = "Random policy"
+    else:
+        name = Path(str(payload.get("run") or payload.get("checkpoint") or path)).name
+    mode = "mean action" if payload.get("deterministic") else "sampled"
+    return Row(f"{name} ({mode})", "expert", ("expert",), int(payload["episodes"]), "eval",
+               _episode_cells(payload))
 
 
 def within_budget(row: Row, budget: float | None) -> bool:

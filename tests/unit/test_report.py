@@ -198,6 +198,35 @@ def test_expert_rows_from_a_dataset(four_runs, tmp_path, monkeypatch):
     assert rep.tables[0].rows[2].best  # agents still marked among themselves
 
 
+def test_a_random_policy_evaluation_is_a_reference_row(four_runs, tmp_path):
+    from corkit.evaluate import EvalConfig, run_eval
+
+    ref = tmp_path / "random.json"
+    payload = run_eval(EvalConfig(random=True, env="toy-cmdp", episodes=6, seed=2, out=ref)).payload
+    rep = build_report(ReportConfig(runs=[four_runs], references=[ref], out=tmp_path / "r", plots=False))
+    row = rep.tables[0].rows[0]
+    assert row.label == "Random policy (sampled)" and row.kind == "expert" and row.n == 6 and row.best == set()
+    rewards = [e["reward"] for e in payload["per_episode"]]
+    assert row.cells["reward"]["mean"] == pytest.approx(np.mean(rewards))
+    assert row.cells["reward"]["ci95"] == payload["reward"]["ci95"]
+    assert row.cells["total_cv"]["mean"] is None
+    assert "Random policy (sampled)" in (tmp_path / "r" / "report.md").read_text()
+    assert json.loads((tmp_path / "r" / "report.json").read_text())["references"] == [str(ref)]
+
+
+def test_bad_reference_files_are_one_line(four_runs, tmp_path):
+    cfg = lambda p: ReportConfig(runs=[four_runs], references=[p], out=tmp_path / "r", plots=False)
+    with pytest.raises(CorkitError, match="reference '.*nope.json' does not exist; write it with corkit eval"):
+        build_report(cfg(tmp_path / "nope.json"))
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(CorkitError, match="is not readable JSON"):
+        build_report(cfg(tmp_path / "bad.json"))
+    (tmp_path / "other.json").write_text(json.dumps({"schema": "corkit.report/1"}))
+    with pytest.raises(CorkitError, match="is not a corkit eval.json"):
+        build_report(cfg(tmp_path / "other.json"))
+    assert not (tmp_path / "r").exists()  # refused before anything is written
+
+
 def test_mark_best_ties_and_single_values():
     mk = lambda label, block, reward: tables.Row(label, "agent", block, 1, "train",
                                                  {"reward": {"mean": reward, "std": None, "n": 1}})
