@@ -98,8 +98,11 @@ def render(cells: dict[str, list[dict[str, list[float]]]]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def table_main(argv: list[str] | None, doc: str, collect_cells, render_cells, nothing: str) -> int:
+    """The command line of a per-cell table over run folders (this script's and
+    line_search_stats.py's): roots → ``collect_cells`` → ``render_cells`` → stdout (and --out);
+    ``nothing`` names what no run had."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("roots", nargs="+", type=Path, help="folders holding run folders")
     parser.add_argument("--out", type=Path, help="also write the table (markdown) here")
     args = parser.parse_args(argv)
@@ -107,16 +110,19 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"error: not a folder: {', '.join(missing)}", file=sys.stderr)
         return 2
-    cells = collect(args.roots)
+    cells = collect_cells(args.roots)
     if not cells:
-        print(f"error: no run folders (config.toml + metrics.csv) under {', '.join(map(str, args.roots))}",
-              file=sys.stderr)
+        print(f"error: no {nothing} under {', '.join(map(str, args.roots))}", file=sys.stderr)
         return 2
-    text = render(cells)
+    text = render_cells(cells)
     print(text)
     if args.out:
         args.out.write_text(text + "\n")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return table_main(argv, __doc__, collect, render, "run folders (config.toml + metrics.csv)")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,6 @@ Runs written before ``step_accepted`` was logged have no line-search columns and
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import tomllib
@@ -27,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from cor_diagnostics import _num, cell_of  # noqa: E402  (the same cells as the CoR diagnostics)
+from cor_diagnostics import _num, cell_of, table_main  # noqa: E402  (the same cells as the CoR diagnostics)
 
 from corkit.algos.trust_region import CASE_NAMES  # noqa: E402
 from corkit.training import metrics as metrics_mod  # noqa: E402
@@ -85,24 +84,7 @@ def render(cells: dict[str, tuple[int, dict[str, float]]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("roots", nargs="+", type=Path, help="folders holding run folders")
-    parser.add_argument("--out", type=Path, help="also write the table (markdown) here")
-    args = parser.parse_args(argv)
-    missing = [str(r) for r in args.roots if not r.is_dir()]
-    if missing:
-        print(f"error: not a folder: {', '.join(missing)}", file=sys.stderr)
-        return 2
-    cells = collect(args.roots)
-    if not cells:
-        print(f"error: no run with a logged line search (step_accepted) under {', '.join(map(str, args.roots))}",
-              file=sys.stderr)
-        return 2
-    text = render(cells)
-    print(text)
-    if args.out:
-        args.out.write_text(text + "\n")
-    return 0
+    return table_main(argv, __doc__, collect, render, "run with a logged line search (step_accepted)")
 
 
 if __name__ == "__main__":
