@@ -46,7 +46,7 @@ def load(path: str | Path, *, commands: CommandTable, scale: float = 1.0,
         raise CorkitError(f"{path}: unknown table(s) {sorted(unknown_top)}; expected pipeline, vars, stages")
 
     stages: dict[str, Stage] = {}
-    for sname, combo, body in _expand_matrices(raw_stages, path):
+    for sname, combo, body in _expand_matrices(_resolve_extends(raw_stages, path), path):
         if not isinstance(body, dict) or "command" not in body:
             raise CorkitError(f"{path}: stage '{sname}' needs a 'command' (e.g. command = \"collect\")")
         local = {**variables, **{k: str(v) for k, v in combo.items()}}
@@ -95,6 +95,36 @@ def _head(head: Any, path: Path) -> dict[str, Any]:
         if key in head and not ok(head[key]):
             raise CorkitError(f"{path}: pipeline key '{key}' must be {what}, got {head[key]!r}")
     return head
+
+
+def _resolve_extends(raw: dict[str, Any], path: Path) -> dict[str, Any]:
+    """``extends = "OTHER"``: the stage is OTHER's table (its command, options, matrix, needs,
+    … and what OTHER itself extends) with the stage's own keys on top. Resolved before
+    anything else, so a stage reads exactly as if its table were written out in full."""
+    resolved: dict[str, Any] = {}
+
+    def resolve(name: str, trail: list[str]) -> Any:
+        if name in resolved:
+            return resolved[name]
+        body = raw[name]
+        if not isinstance(body, dict) or "extends" not in body:
+            resolved[name] = body
+            return body
+        base = body["extends"]
+        if not isinstance(base, str) or base not in raw:
+            known = ", ".join(n for n in raw if n != name)
+            raise CorkitError(f"{path}: stage '{name}' extends unknown stage {base!r}; known: {known}")
+        chain = trail + [name]
+        if base in chain:
+            cycle = chain[chain.index(base):] + [base]
+            raise CorkitError(f"{path}: stages extend each other in a cycle: {' -> '.join(cycle)}")
+        parent = resolve(base, chain)
+        if not isinstance(parent, dict):
+            raise CorkitError(f"{path}: stage '{name}' extends '{base}', which is not a stage table")
+        resolved[name] = {**parent, **{k: v for k, v in body.items() if k != "extends"}}
+        return resolved[name]
+
+    return {name: resolve(name, []) for name in raw}
 
 
 def _expand_matrices(raw: dict[str, Any], path: Path) -> list[tuple[str, dict[str, Any], dict[str, Any]]]:

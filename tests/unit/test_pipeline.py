@@ -330,6 +330,45 @@ def test_matrix_stages_pair_by_shared_keys_and_fan_in(tmp_path):
         pl.load(f, commands=t)
 
 
+def test_extends_starts_from_another_stage_and_overrides_its_own_keys(tmp_path):
+    f = tmp_path / "e.toml"
+    f.write_text(MATRIX.format(root=tmp_path) + """
+[stages.sum-again]
+extends = "sum"
+out = "${{root}}/again${{seed}}.txt"
+
+[stages.sum-twice]
+extends = "sum-again"
+matrix = {{ seed = [2] }}
+b = "@x"
+""".format())
+    t = _table()
+    p = pl.load(f, commands=t)
+    again, twice = p.stages["sum-again[seed=3]"], p.stages["sum-twice[seed=2]"]
+    # everything of `sum` (command, matrix, its references paired by seed) but the new output
+    assert again.command == "add" and again.options["a"] == "@x[seed=3]" and again.options["b"] == "@y"
+    assert again.options["out"] == f"{tmp_path}/again3.txt" and "extends" not in again.options
+    assert {n for n in p.stages if n.startswith("sum-again")} == {f"sum-again[seed={s}]" for s in (1, 2, 3)}
+    # a chain: sum-again's out, its own matrix and b
+    assert [n for n in p.stages if n.startswith("sum-twice")] == ["sum-twice[seed=2]"]
+    assert twice.options == {"a": "@x[seed=2]", "b": "@x[seed=2]", "out": f"{tmp_path}/again2.txt"}
+    pl.run(p, commands=t, targets=["sum-twice"])
+    assert (tmp_path / "again2.txt").read_text() == "4"  # x2 + x2
+
+
+@pytest.mark.parametrize("tail,message", [
+    ('[stages.z]\nextends = "nope"\n', "stage 'z' extends unknown stage 'nope'; known: x, y, sum, show"),
+    ('[stages.z]\nextends = 3\n', "stage 'z' extends unknown stage 3"),
+    ('[stages.z]\nextends = "w"\n[stages.w]\nextends = "z"\n', "extend each other in a cycle: z -> w -> z$"),
+    ('[stages.z]\nextends = "z"\n', "extend each other in a cycle: z -> z$"),
+])
+def test_bad_extends_is_one_line(tmp_path, tail, message):
+    f = tmp_path / "e.toml"
+    f.write_text(MATRIX.format(root=tmp_path) + tail)
+    with pytest.raises(CorkitError, match=message):
+        pl.load(f, commands=_table())
+
+
 def test_target_runs_a_stage_and_what_it_needs_only(tmp_path):
     f = tmp_path / "m.toml"
     f.write_text(MATRIX.format(root=tmp_path))
