@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from corkit import fsio
 from corkit.training import metrics as metrics_mod
 
 PHASES = 5  # fifths of training
@@ -117,7 +118,7 @@ def table_main(argv: list[str] | None, doc: str, collect_cells, render_cells, no
     text = render_cells(cells)
     print(text)
     if args.out:
-        args.out.write_text(text + "\n")
+        fsio.write_text(args.out, text + "\n")  # a temp file renamed into place
     return 0
 
 

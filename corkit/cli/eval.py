@@ -53,7 +53,7 @@ def eval_command(
     checkpoint: Annotated[Optional[Path], typer.Option("--checkpoint", help="A checkpoint file instead of a run.")] = None,
     dataset: Annotated[Optional[str], typer.Option("--dataset", help="Evaluate recorded episodes of NAME@V per expert kind.")] = None,
     datasets_root: Annotated[Optional[Path], typer.Option("--datasets-root", help="Datasets folder (default $CORKIT_DATASETS or ./datasets).")] = None,
-    random: Annotated[bool, typer.Option("--random", help="A uniform random policy on --env (the reference a trained policy must beat).")] = False,
+    random: Annotated[bool, typer.Option("--random", help="A uniform random policy on --env (the reference a trained policy must beat); it always samples, and its draws follow --seed and --num-envs.")] = False,
     env: Annotated[Optional[str], typer.Option("--env", help="Task to evaluate on (default: the policy's own): a task id or MODULE:FACTORY.")] = None,
     episodes: Annotated[int, typer.Option("--episodes", "-n", help="Episodes to run (each of the task's length).")] = 100,
     deterministic: Annotated[bool, typer.Option("--deterministic/--stochastic", help="Mean action or sampled actions.")] = True,

@@ -76,7 +76,11 @@ class EvalResult:
 
 class UniformRandomPolicy:
     """Actions drawn uniformly from the task's action box, one generator seeded per evaluation:
-    the reference a trained policy must beat (``corkit eval --random --env TASK``)."""
+    the reference a trained policy must beat (``corkit eval --random --env TASK``).
+
+    The generator serves the lock-stepped envs row by row, so which draws an episode gets
+    depends on ``num_envs`` as for any sampled evaluation (same seed and ``num_envs``, same
+    numbers; eval.json records both)."""
 
     policy_id = "uniform-random"
     content_hash = None

@@ -25,8 +25,9 @@ A value ``"@stage"`` is replaced by that stage's output (a dataset ref ``NAME@vK
 run directory, …) and makes the stage depend on it; ``needs = [...]`` adds order-only
 dependencies. ``${root}``, ``${name}`` and keys of an optional ``[vars]`` table are substituted
 in strings. ``args = [...]`` holds positional arguments. ``extends = "OTHER"`` starts a stage
-from OTHER's table (command, options, matrix, needs) and overrides what the stage sets itself:
-a cell that differs from another in one option is written as that option.
+from OTHER's table (command, options, matrix, needs) and replaces what the stage sets itself
+(a list such as ``needs`` is replaced, not merged): a cell that differs from another in one
+option is written as that option, plus its own ``out`` (two stages with one ``out`` are refused).
 
 Options are checked against the real command's parameters before anything runs, so a typo
 fails at once with the list of known options. Stages run in dependency order, in-process,

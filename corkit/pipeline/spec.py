@@ -57,6 +57,7 @@ def load(path: str | Path, *, commands: CommandTable, scale: float = 1.0,
 
     _apply_scale(stages, float(scale), [str(k) for k in head.get("scale", [])])
     _apply_overrides(stages, overrides)
+    _refuse_shared_outputs(stages, path)
     for st in stages.values():
         for dep in st.refs() + st.needs:
             if dep not in stages:
@@ -99,8 +100,10 @@ def _head(head: Any, path: Path) -> dict[str, Any]:
 
 def _resolve_extends(raw: dict[str, Any], path: Path) -> dict[str, Any]:
     """``extends = "OTHER"``: the stage is OTHER's table (its command, options, matrix, needs,
-    … and what OTHER itself extends) with the stage's own keys on top. Resolved before
-    anything else, so a stage reads exactly as if its table were written out in full."""
+    … and what OTHER itself extends) with the stage's own keys on top; a key the stage sets
+    replaces OTHER's whole value (``needs`` and lists are not merged). Resolved before anything
+    else, so a stage reads exactly as if its table were written out in full, and ``--set
+    OTHER.OPTION`` changes OTHER alone."""
     resolved: dict[str, Any] = {}
 
     def resolve(name: str, trail: list[str]) -> Any:
@@ -111,7 +114,9 @@ def _resolve_extends(raw: dict[str, Any], path: Path) -> dict[str, Any]:
             resolved[name] = body
             return body
         base = body["extends"]
-        if not isinstance(base, str) or base not in raw:
+        if not isinstance(base, str):
+            raise CorkitError(f"{path}: stage '{name}': extends must be a stage name (a string), got {base!r}")
+        if base not in raw:
             known = ", ".join(n for n in raw if n != name)
             raise CorkitError(f"{path}: stage '{name}' extends unknown stage {base!r}; known: {known}")
         chain = trail + [name]
@@ -222,6 +227,20 @@ def _apply_overrides(stages: dict[str, Stage], overrides: Iterable[str]) -> None
             value = raw  # a bare word is a string
         for name in targets:
             stages[name].options[key] = value
+
+
+def _refuse_shared_outputs(stages: dict[str, Stage], path: Path) -> None:
+    """Two stages with one ``out`` would overwrite each other (a stage that ``extends`` another
+    and forgets its own ``out`` is the easy way to get there): refused, naming both."""
+    writers: dict[str, str] = {}
+    for st in stages.values():
+        out = st.options.get("out")
+        if not isinstance(out, str):
+            continue
+        if out in writers:
+            raise CorkitError(f"{path}: stages '{writers[out]}' and '{st.name}' both write '{out}'; "
+                              f"give one of them its own out")
+        writers[out] = st.name
 
 
 def _toposort(stages: dict[str, Stage]) -> list[str]:

@@ -19,7 +19,6 @@ The cost column's budget is ``d · T``: ``d`` is the runs' ``cost_limit`` when t
 from __future__ import annotations
 
 import json
-
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -127,6 +126,8 @@ def build_report(cfg: ReportConfig) -> Report:
 
 def _read_reference(path: Path) -> dict[str, Any]:
     """A ``corkit eval`` payload (eval.json), checked enough to make a row of it."""
+    if path.is_dir():
+        raise CorkitError(f"reference '{path}' is a folder; give an eval.json file (corkit eval --out)")
     if not path.is_file():
         raise CorkitError(f"reference '{path}' does not exist; write it with corkit eval "
                           f"(e.g. corkit eval --random --env TASK --out {path})")
@@ -134,9 +135,17 @@ def _read_reference(path: Path) -> dict[str, Any]:
         payload = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise CorkitError(f"reference '{path}' is not readable JSON ({type(exc).__name__})") from None
-    if not isinstance(payload, dict) or not str(payload.get("schema", "")).startswith("corkit.eval/") \
-            or not isinstance(payload.get("env"), str) or not isinstance(payload.get("episodes"), int):
+    schema = str(payload.get("schema", "")) if isinstance(payload, dict) else ""
+    if schema.startswith("corkit.eval-dataset/"):
+        raise CorkitError(f"reference '{path}' evaluates a dataset; add its expert rows with --dataset NAME@V")
+    if not schema.startswith("corkit.eval/") or not isinstance(payload.get("env"), str) \
+            or not isinstance(payload.get("episodes"), int):
         raise CorkitError(f"reference '{path}' is not a corkit eval.json (no eval schema, env and episodes)")
+    for col in tables_mod.COLUMNS:
+        cell = payload.get(col.key)
+        if cell is not None and not (isinstance(cell, dict) and isinstance(cell.get("mean"), (int, float, type(None)))):
+            raise CorkitError(f"reference '{path}': '{col.key}' is not a summary table with a mean; "
+                              f"write the file again with corkit eval")
     return payload
 
 

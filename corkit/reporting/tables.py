@@ -28,8 +28,8 @@ The ``n`` column names what each row averages: ``3 seeds`` (agents: ± = std ove
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -67,7 +67,7 @@ COLUMNS = (
 @dataclass
 class Row:
     label: str
-    kind: str  # "agent" or "expert"
+    kind: str  # "agent", "expert" (a dataset's episodes) or "reference" (one eval.json, e.g. random)
     block: tuple  # rows compared with each other when marking the best values
     n: int  # seeds (agents) or episodes (experts)
     source: str  # "eval", "train" or the dataset ref
@@ -215,13 +215,14 @@ def expert_rows(ref: str, payload: dict[str, Any]) -> list[Row]:
 
 def reference_row(path: str, payload: dict[str, Any]) -> Row:
     """A reference row from one ``corkit eval`` payload (``--random``: "Random policy"); like an
-    expert row it is shown beside the agents and never marked best."""
+    expert row it is shown beside the agents and never marked best. Its numbers sit in the
+    Reward/Cost columns whichever way it acted (the label says which)."""
     if payload.get("policy_id") == "uniform-random":
         name = "Random policy"
     else:
         name = Path(str(payload.get("run") or payload.get("checkpoint") or path)).name
     mode = "mean action" if payload.get("deterministic") else "sampled"
-    return Row(f"{name} ({mode})", "expert", ("expert",), int(payload["episodes"]), "eval",
+    return Row(f"{name} ({mode})", "reference", ("expert",), int(payload["episodes"]), "eval",
                _episode_cells(payload))
 
 
@@ -319,7 +320,7 @@ def rich_table(table: Table, stacked: bool = False):
             t.add_section()  # a rule between algorithms, as the paper's tables have
         cells = [f"[bold]{cell_text(r, c.key, sep)}[/bold]" if c.key in r.best else cell_text(r, c.key, sep)
                  for c in table.columns]
-        source = r.source if r.kind == "agent" else "dataset"
+        source = {"agent": r.source, "expert": "dataset"}.get(r.kind, r.source)
         t.add_row(escape(r.label), count_text(r), *cells, *([escape(source)] if show_source else []))
         previous = r.block
     return t

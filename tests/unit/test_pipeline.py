@@ -341,6 +341,7 @@ out = "${{root}}/again${{seed}}.txt"
 extends = "sum-again"
 matrix = {{ seed = [2] }}
 b = "@x"
+out = "${{root}}/twice${{seed}}.txt"
 """.format())
     t = _table()
     p = pl.load(f, commands=t)
@@ -349,16 +350,17 @@ b = "@x"
     assert again.command == "add" and again.options["a"] == "@x[seed=3]" and again.options["b"] == "@y"
     assert again.options["out"] == f"{tmp_path}/again3.txt" and "extends" not in again.options
     assert {n for n in p.stages if n.startswith("sum-again")} == {f"sum-again[seed={s}]" for s in (1, 2, 3)}
-    # a chain: sum-again's out, its own matrix and b
+    # a chain: sum's a (through sum-again), its own matrix, b and out
     assert [n for n in p.stages if n.startswith("sum-twice")] == ["sum-twice[seed=2]"]
-    assert twice.options == {"a": "@x[seed=2]", "b": "@x[seed=2]", "out": f"{tmp_path}/again2.txt"}
+    assert twice.options == {"a": "@x[seed=2]", "b": "@x[seed=2]", "out": f"{tmp_path}/twice2.txt"}
     pl.run(p, commands=t, targets=["sum-twice"])
-    assert (tmp_path / "again2.txt").read_text() == "4"  # x2 + x2
+    assert (tmp_path / "twice2.txt").read_text() == "4"  # x2 + x2
 
 
 @pytest.mark.parametrize("tail,message", [
     ('[stages.z]\nextends = "nope"\n', "stage 'z' extends unknown stage 'nope'; known: x, y, sum, show"),
-    ('[stages.z]\nextends = 3\n', "stage 'z' extends unknown stage 3"),
+    ('[stages.z]\nextends = 3\n', "stage 'z': extends must be a stage name \\(a string\\), got 3"),
+    ('[stages.z]\nextends = "y"\n', "stages 'y' and 'z' both write '.*y.txt'; give one of them its own out"),
     ('[stages.z]\nextends = "w"\n[stages.w]\nextends = "z"\n', "extend each other in a cycle: z -> w -> z$"),
     ('[stages.z]\nextends = "z"\n', "extend each other in a cycle: z -> z$"),
 ])

@@ -179,8 +179,9 @@ def test_portable_keys_ignore_the_root_and_follow_upstream(sweep, tmp_path):
 
 
 def test_two_publishers_into_one_folder_keep_each_others_entries(sweep, tmp_path):
-    """Two targets of one sweep run side by side: each loaded the record before the other wrote;
-    the record ends with both entries (each rewrite starts from the file, not from memory)."""
+    """Two publishers that each loaded the record before the other wrote (as two pipeline
+    processes of one sweep do): the record ends with both entries, because each rewrite starts
+    from the file, not from memory. (The lock around the rewrite is not exercised here.)"""
     run(sweep)
     record = tmp_path / "results" / "published.json"
     full = json.loads(record.read_text())["stages"]

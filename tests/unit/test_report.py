@@ -205,7 +205,7 @@ def test_a_random_policy_evaluation_is_a_reference_row(four_runs, tmp_path):
     payload = run_eval(EvalConfig(random=True, env="toy-cmdp", episodes=6, seed=2, out=ref)).payload
     rep = build_report(ReportConfig(runs=[four_runs], references=[ref], out=tmp_path / "r", plots=False))
     row = rep.tables[0].rows[0]
-    assert row.label == "Random policy (sampled)" and row.kind == "expert" and row.n == 6 and row.best == set()
+    assert row.label == "Random policy (sampled)" and row.kind == "reference" and row.n == 6 and row.best == set()
     rewards = [e["reward"] for e in payload["per_episode"]]
     assert row.cells["reward"]["mean"] == pytest.approx(np.mean(rewards))
     assert row.cells["reward"]["ci95"] == payload["reward"]["ci95"]
@@ -224,6 +224,15 @@ def test_bad_reference_files_are_one_line(four_runs, tmp_path):
     (tmp_path / "other.json").write_text(json.dumps({"schema": "corkit.report/1"}))
     with pytest.raises(CorkitError, match="is not a corkit eval.json"):
         build_report(cfg(tmp_path / "other.json"))
+    (tmp_path / "dataset.json").write_text(json.dumps({"schema": "corkit.eval-dataset/2"}))
+    with pytest.raises(CorkitError, match="evaluates a dataset; add its expert rows with --dataset NAME@V"):
+        build_report(cfg(tmp_path / "dataset.json"))
+    (tmp_path / "flat.json").write_text(json.dumps({"schema": "corkit.eval/2", "env": "toy-cmdp", "episodes": 3,
+                                                    "reward": 5.0}))
+    with pytest.raises(CorkitError, match="'reward' is not a summary table with a mean"):
+        build_report(cfg(tmp_path / "flat.json"))
+    with pytest.raises(CorkitError, match="is a folder; give an eval.json file"):
+        build_report(cfg(tmp_path))
     assert not (tmp_path / "r").exists()  # refused before anything is written
 
 
