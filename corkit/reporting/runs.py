@@ -50,7 +50,8 @@ COR_SETTINGS = ("mode", "shaping", "kernel", "lambda_r", "lambda_c", "store", "c
 COR_DEFAULTS: dict[str, Any] = {"shaping": "additive"}
 # how a --group-by key reads in a row label: a format for its value, "" for the value alone
 # settings config.toml leaves out when they are None (TOML has no null): absent reads as None,
-# so runs without demonstrations group together (any other absent key is an error: a typo)
+# so runs without demonstrations group together; an absent `algo.KEY` of LEGACY_DEFAULTS reads as
+# what the run ran with (it predates the setting); any other absent key is an error (a typo)
 NONE_WHEN_ABSENT = ("bc.dataset", "bc.root", "bc.content_hash")
 KEY_LABELS = {"cost_limit": "d={}", "cor.lambda_r": "λr={}", "cor.lambda_c": "λc={}",
               "cor.kernel": "", "cor.shaping": "", "bc.dataset": "BC {}"}
@@ -118,11 +119,26 @@ class RunRecord:
         node: Any = self.config
         for part in key.split("."):
             if not isinstance(node, dict) or part not in node:
-                if key in NONE_WHEN_ABSENT and isinstance(self.config.get(key.split(".")[0]), dict):
-                    return None
-                raise KeyError(key)
+                return self._absent(key)
             node = node[part]
         return node
+
+    def _absent(self, key: str) -> Any:
+        """What a key config.toml does not hold reads as: None for a setting TOML leaves out when
+        it is None, the value the run ran with for an ``algo.`` setting it predates
+        (``LEGACY_DEFAULTS``); otherwise ``KeyError`` (a typo)."""
+        table, _, name = key.partition(".")
+        if not isinstance(self.config.get(table), dict):
+            raise KeyError(key)
+        if key in NONE_WHEN_ABSENT:
+            return None
+        if table == "algo":
+            from corkit.training.config import legacy_defaults  # it imports torch: only on this path
+
+            legacy = legacy_defaults(self.algo)
+            if name in legacy:
+                return legacy[name]
+        raise KeyError(key)
 
     def known_keys(self) -> list[str]:
         scalars = [k for k, v in self.run_table.items() if not isinstance(v, dict)]

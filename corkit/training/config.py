@@ -198,18 +198,29 @@ def resolve_device(name: str):
     return torch.device("cuda")
 
 
-# Settings whose default changed after runs were written without them: a config.toml that lacks
-# one ran with the old value, so a resumed run keeps it (critic steps on the whole batch and
-# Fisher-vector products on every state before the trust-region family's fast fits, critics fitted
-# one by one before stacked fits; docs/scale.md).
-LEGACY_DEFAULTS = {"value_sample": 0, "fisher_subsample": 1, "stack_critics": False}
+# What a run whose config.toml lacks a setting ran with: settings whose default changed after runs
+# were written without them (critic steps on the whole batch and Fisher-vector products on every
+# state before the trust-region family's fast fits, critics fitted one by one before stacked
+# fits; docs/scale.md), and settings added later with the old behaviour as their default (issue
+# 26's options: the normaliser's start, the log-std head, PPO-Lag's early stop and advantage
+# scaling), so that changing one of those defaults leaves every earlier run as it ran. A resumed
+# run keeps these values; `corkit report` reads an absent `algo.KEY` as one of them.
+LEGACY_DEFAULTS = {"value_sample": 0, "fisher_subsample": 1, "stack_critics": False,
+                   "normalizer_start": "second_iteration", "std_head": "parameter",
+                   "kl_stop_factor": 1.0, "advantage_norm": "reward_scale"}
+
+
+def legacy_defaults(algo: str) -> dict[str, Any]:
+    """The :data:`LEGACY_DEFAULTS` that apply to ``algo`` (the fields its Config has); empty
+    for an unknown name (reported where the run is built)."""
+    if algo not in algos.names():
+        return {}
+    fields = {f.name for f in dataclasses.fields(algos.get(algo).Config)}
+    return {k: v for k, v in LEGACY_DEFAULTS.items() if k in fields}
 
 
 def _with_legacy_defaults(algo: str, overrides: dict) -> dict:
-    if algo not in algos.names():
-        return overrides  # the unknown name is reported where the run is built
-    fields = {f.name for f in dataclasses.fields(algos.get(algo).Config)}
-    return {**{k: v for k, v in LEGACY_DEFAULTS.items() if k in fields and k not in overrides}, **overrides}
+    return {**{k: v for k, v in legacy_defaults(algo).items() if k not in overrides}, **overrides}
 
 
 def algo_config(config: TrainConfig, cost_limit: float):

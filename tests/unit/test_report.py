@@ -152,6 +152,31 @@ def test_runs_without_demonstrations_group_under_bc_dataset_none(tmp_path):
         build_report(ReportConfig(runs=[root], group_by=["bc.datset"], out=tmp_path / "r", plots=False))
 
 
+def test_a_setting_a_run_predates_reads_as_what_it_ran_with(tmp_path):
+    """The claim table's PPO-Lag runs predate kl_stop_factor and normalizer_start: grouped by them
+    they read as the values they ran with (LEGACY_DEFAULTS: 1.0, second_iteration), so they fall
+    in one row with a run that records those values and apart from one that records others; a
+    setting the algorithm does not have (SDAC has no kl_stop_factor) is still an unknown key."""
+    root = tmp_path / "runs"
+    old = write_run(root, "old-s0", "ppo-lag", 0, **series(10.0, 14.0, 2.0, 300.0))
+    same = write_run(root, "same-s1", "ppo-lag", 1, **series(12.0, 16.0, 4.0, 500.0))
+    new = write_run(root, "new-s0", "ppo-lag", 0, **series(13.0, 11.0, 1.0, 200.0))
+    for d, settings in ((same, 'kl_stop_factor = 1.0\nnormalizer_start = "second_iteration"\n'),
+                        (new, 'kl_stop_factor = 1.5\nnormalizer_start = "first_batch"\n')):
+        text = (d / "config.toml").read_text()
+        (d / "config.toml").write_text(text.replace("[algo]\n", "[algo]\n" + settings))
+    assert "kl_stop_factor" not in (old / "config.toml").read_text()
+    keys = ["algo", "algo.kl_stop_factor", "algo.normalizer_start"]
+    rep = build_report(ReportConfig(runs=[root], group_by=keys, out=tmp_path / "r", plots=False))
+    rows = {r.label: r.n for r in rep.tables[0].rows}
+    assert rows == {"PPO-Lag algo.kl_stop_factor=1 algo.normalizer_start=second_iteration": 2,
+                    "PPO-Lag algo.kl_stop_factor=1.5 algo.normalizer_start=first_batch": 1}
+    write_run(tmp_path / "sdac", "s0", "sdac", 0, **series(1.0, 1.0, 1.0, 1.0))
+    with pytest.raises(CorkitError, match="--group-by key 'algo.kl_stop_factor' is not in"):
+        build_report(ReportConfig(runs=[tmp_path / "sdac"], group_by=["algo.kl_stop_factor"],
+                                  out=tmp_path / "r2", plots=False))
+
+
 def test_bad_run_directories(tmp_path):
     with pytest.raises(CorkitError, match="does not exist"):
         runs.discover([tmp_path / "nope"])
