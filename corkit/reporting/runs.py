@@ -48,11 +48,11 @@ EVAL_FILE, SAMPLED_FILE = "eval.json", "eval-sampled.json"
 COR_SETTINGS = ("mode", "shaping", "kernel", "lambda_r", "lambda_c", "store", "content_hash",
                 "stats_hash", "lambda_auto_fraction", "lambda_c_auto", "allow_other_task_store")
 COR_DEFAULTS: dict[str, Any] = {"shaping": "additive"}
-# how a --group-by key reads in a row label: a format for its value, "" for the value alone
 # settings config.toml leaves out when they are None (TOML has no null): absent reads as None,
 # so runs without demonstrations group together; an absent `algo.KEY` of LEGACY_DEFAULTS reads as
 # what the run ran with (it predates the setting); any other absent key is an error (a typo)
 NONE_WHEN_ABSENT = ("bc.dataset", "bc.root", "bc.content_hash")
+# how a --group-by key reads in a row label: a format for its value, "" for the value alone
 KEY_LABELS = {"cost_limit": "d={}", "cor.lambda_r": "λr={}", "cor.lambda_c": "λc={}",
               "cor.kernel": "", "cor.shaping": "", "bc.dataset": "BC {}"}
 

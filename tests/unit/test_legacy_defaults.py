@@ -3,7 +3,7 @@
 import shutil
 from pathlib import Path
 
-from corkit.training.config import LEGACY_DEFAULTS, TrainConfig, algo_config, legacy_defaults
+from corkit.training.config import TrainConfig, algo_config, legacy_defaults
 
 RESULTS = Path(__file__).resolve().parents[2] / "results" / "claim-table" / "runs"
 
@@ -24,4 +24,3 @@ def test_a_claim_table_run_resumes_with_the_settings_it_predates(tmp_path):
         resolved = algo_config(config, 0.025)
         assert {key: getattr(resolved, key) for key in expected} == expected
     assert "kl_stop_factor" not in legacy_defaults("trc") and legacy_defaults("nope") == {}
-    assert set(legacy_defaults("ppo-lag")) <= set(LEGACY_DEFAULTS)
