@@ -18,7 +18,9 @@ from corkit.algos.buffers import Rollout
 
 @dataclass
 class CPOConfig(TrustRegionConfig):
-    pass
+    # Starting std e^−0.3 ≈ 0.74, the references' (issue 26, docs/base-defaults.md: at 64×64 and
+    # 1 M steps, 3 seeds, eval reward 5.08 [3.44, 6.72] against 2.71 at −1.0; not shown worse).
+    log_std_init: float = -0.3
 
 
 class CPO(OnPolicyAlgorithm):

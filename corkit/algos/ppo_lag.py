@@ -7,11 +7,11 @@ full-batch clipped-ratio actor steps (clip 0.2, Adam 3e-5) on the combined advan
 J_C = mean(c)/(1−γ) is the rollout's stationary discounted-cost estimate (the same estimate
 CPO and TRC constrain; the reference uses the mean cost-critic target, which lags the critic).
 
-Two of the reference's choices are options until a learning check decides them (issue 26,
-``pipelines/base-defaults.toml``): the reference stops the actor epochs at KL > 1.5·target
-(``kl_stop_factor = 1.5``; corkit's default 1.0 stops at the target) and standardises the
-combined advantage A_R − λA_C (``advantage_norm = "standardize"``; corkit's default
-``"reward_scale"`` keeps the scale of Â_R and divides by 1 + λ).
+Two of the reference's choices were options decided by a learning check (issue 26,
+``pipelines/base-defaults.toml``, docs/base-defaults.md): the early stop at KL > 1.5·target is
+the default (``kl_stop_factor``; 1.0, corkit's earlier default, stops at the target), and the
+reference's standardised combined advantage A_R − λA_C is ``advantage_norm = "standardize"``
+(the default ``"reward_scale"`` keeps the scale of Â_R and divides by 1 + λ).
 """
 
 from __future__ import annotations
@@ -36,7 +36,11 @@ class PPOLagConfig(OnPolicyConfig):
     value_epochs: int = 20
     clip_ratio: float = 0.2
     target_kl: float = 0.01
-    kl_stop_factor: float = 1.0          # stop the actor epochs at KL > factor·target_kl (reference 1.5)
+    # Stop the actor epochs at KL > factor·target_kl: the reference's 1.5 (issue 26,
+    # docs/base-defaults.md: at actor lr 3e-4, where the stop binds, 3 seeds against 1.0: eval
+    # reward +0.26, eval cost −9.9, within noise). At the default lr 3e-5 the KL stays under the
+    # target (≤ 0.008 in the claim table's runs), so neither value ever stops it there.
+    kl_stop_factor: float = 1.5
     advantage_norm: str = "reward_scale"  # or "standardize" (the reference: (A − mean)/std of A_R − λA_C)
     max_grad_norm: float = 1.0
     multiplier_init: float = 1.0

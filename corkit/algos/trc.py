@@ -43,6 +43,11 @@ def sigma_unit(alpha: float) -> float:
 @dataclass
 class TRCConfig(TrustRegionConfig):
     risk: float = 0.125  # α, the CVaR level (TRC code default); --risk on the CLI
+    # Starting std e^−0.3 ≈ 0.74 on the [−1, 1] box, as the TRC/OffTRC references start (issue 26,
+    # docs/base-defaults.md: at 64×64 and 1 M steps, 3 seeds, eval reward 4.95 against 2.75 at
+    # −1.0 and training cost 46.6 against 58.0, within noise; not shown worse, so the reference's).
+    # Runs written before keep the −1.0 their config.toml records.
+    log_std_init: float = -0.3
 
 
 class TRC(OnPolicyAlgorithm):

@@ -140,3 +140,23 @@ def _where(pipe: pl.Pipeline) -> list[str]:
              for root in options("collect", "root")]
     lines += [f"report: {escape(str(Path(out) / 'report.md'))}" for out in options("report", "out")]
     return lines
+
+
+@app.command("rekey")
+def rekey(
+    ctx: typer.Context,
+    file: FileArg,
+    before: Annotated[Path, typer.Option("--before", help="The same pipeline file before the pins were added (e.g. `git show HEAD:FILE > old.toml`).")],
+    variables: VarOpt = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Check and list the records that would move; write nothing.")] = False,
+) -> None:
+    """Move published records to FILE's keys after it pinned values its runs already had."""
+    from corkit.pipeline.rekey import rekey as rekey_records
+
+    commands = _commands(ctx)
+    old = pl.load(before, commands=commands, variables=_vars(variables))
+    new = pl.load(file, commands=commands, variables=_vars(variables))
+    moved = rekey_records(old, new, write=not dry_run)
+    console.print(table(f"published records {'to move' if dry_run else 'moved'} ({new.results})",
+                        ["stage", "key before", "key now"], moved))
+    console.print(f"{len(moved)} record(s) {'would move' if dry_run else 'moved'}", highlight=False)

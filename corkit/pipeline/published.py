@@ -51,23 +51,25 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def portable(value: Any, root: str) -> Any:
+    """``value`` (a stage's options or arguments) with the pipeline root replaced by a placeholder."""
+    if isinstance(value, dict):
+        return {k: portable(v, root) for k, v in value.items()}
+    if isinstance(value, list):
+        return [portable(v, root) for v in value]
+    if isinstance(value, str):
+        return value.replace(root, "<root>")
+    return value
+
+
 def portable_keys(pipe: Pipeline) -> dict[str, str]:
     """Every stage's configuration key (see the module docstring), in run order."""
     root = str(pipe.root)
-
-    def canonical(value: Any) -> Any:
-        if isinstance(value, dict):
-            return {k: canonical(v) for k, v in value.items()}
-        if isinstance(value, list):
-            return [canonical(v) for v in value]
-        if isinstance(value, str):
-            return value.replace(root, "<root>")
-        return value
-
     keys: dict[str, str] = {}
     for name in pipe.order:
         st = pipe.stages[name]
-        blob = json.dumps({"command": st.command, "options": canonical(st.options), "args": canonical(st.args),
+        blob = json.dumps({"command": st.command, "options": portable(st.options, root),
+                           "args": portable(st.args, root),
                            "upstream": {d: keys[d] for d in sorted(st.needs)}}, sort_keys=True, default=str)
         keys[name] = hashlib.sha256(blob.encode()).hexdigest()[:16]
     return keys
@@ -124,17 +126,22 @@ class Published:
             dest = self.dir / rel
             dest.parent.mkdir(parents=True, exist_ok=True)
             fsio.write_bytes(dest, src.read_bytes())
+        self.update({name: entry})
+        return True
+
+    def update(self, entries: dict[str, dict[str, Any]]) -> None:
+        """Write ``entries`` (stage → record) into published.json, keeping every other record."""
         # Two pipelines may publish into one folder at once (two targets of a sweep, side by
         # side): each rewrites the record from what is on disk now, under a lock, so neither
         # drops the entries the other wrote since it started.
+        self.dir.mkdir(parents=True, exist_ok=True)
         with open(self.dir / LOCK, "a+") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             try:
-                self.stages = {**self._read(), name: entry}
+                self.stages = {**self._read(), **entries}
                 fsio.write_json(self.path, {"stages": self.stages}, indent=1, sort_keys=True)
             finally:
                 fcntl.flock(lock, fcntl.LOCK_UN)
-        return True
 
     def _intact(self, entry: dict[str, Any]) -> bool:
         return all((self.dir / rel).is_file() and _sha256(self.dir / rel) == sha

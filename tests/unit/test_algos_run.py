@@ -229,7 +229,7 @@ def test_ppo_lag_advantage_combinations_by_hand():
     np.testing.assert_allclose(combine_advantages(adv, cost_adv, lam, "standardize"),
                                (raw - raw.mean()) / raw.std(), rtol=1e-6)
     c = PPOLagConfig()
-    assert (c.kl_stop_factor, c.advantage_norm) == (1.0, "reward_scale")  # until issue 26's check decides
+    assert c.advantage_norm == "reward_scale"
     with pytest.raises(ValueError, match="unknown advantage_norm 'z'; known: reward_scale, standardize"):
         PPOLagConfig(advantage_norm="z")
 
