@@ -45,12 +45,15 @@ class OnPolicyConfig:
     max_grad_norm: float = 0.0      # 0: no gradient clipping
     stack_critics: bool = False     # fit all critics in one stacked step (corkit.algos.critics)
     normalize_obs: bool = True
-    # When the normaliser starts: "second_iteration" (corkit's, the default) folds each batch in
-    # after its update, so the first update sees raw observations and the second rollout's
-    # inputs jump; "first_batch" (the references start their running statistics on the first
-    # rollout) folds the first batch in before its update. Either way the update's old policy
+    # When the normaliser starts: "first_batch" (the references start their running statistics
+    # on the first rollout) folds the first batch in before its update; "second_iteration"
+    # (corkit's before issue 26) folds each batch in after its update, so the first update sees
+    # raw observations and the second rollout's inputs jump. Either way the update's old policy
     # is recomputed under the statistics it uses (PolicyChange), so its ratios start at 1.
-    normalizer_start: str = "second_iteration"
+    # Measured (docs/base-defaults.md, 64×64, 1 M steps): PPO-Lag 5 seeds, eval reward −0.27
+    # [−1.29, 0.75], training cost +2.4 [−5.0, 9.8]; TRC 3 seeds, reward −0.56 [−2.20, 1.09],
+    # training total CV −18 % [CI includes 0]. Not shown different, so the references' start.
+    normalizer_start: str = "first_batch"
     cost_limit: float = 0.025       # per-step threshold d; the constraint is J_C ≤ d / (1 − γ)
 
     def __post_init__(self) -> None:

@@ -9,9 +9,10 @@ CPO and TRC constrain; the reference uses the mean cost-critic target, which lag
 
 Two of the reference's choices were options decided by a learning check (issue 26,
 ``pipelines/base-defaults.toml``, docs/base-defaults.md): the early stop at KL > 1.5·target is
-the default (``kl_stop_factor``; 1.0, corkit's earlier default, stops at the target), and the
-reference's standardised combined advantage A_R − λA_C is ``advantage_norm = "standardize"``
-(the default ``"reward_scale"`` keeps the scale of Â_R and divides by 1 + λ).
+the default (``kl_stop_factor``; 1.0, corkit's earlier default, stops at the target), while the
+reference's standardised combined advantage A_R − λA_C (``advantage_norm = "standardize"``)
+raised the training cost, so the default ``"reward_scale"`` (the scale of Â_R, divided by 1 + λ)
+stays.
 """
 
 from __future__ import annotations
@@ -41,7 +42,10 @@ class PPOLagConfig(OnPolicyConfig):
     # reward +0.26, eval cost −9.9, within noise). At the default lr 3e-5 the KL stays under the
     # target (≤ 0.008 in the claim table's runs), so neither value ever stops it there.
     kl_stop_factor: float = 1.5
-    advantage_norm: str = "reward_scale"  # or "standardize" (the reference: (A − mean)/std of A_R − λA_C)
+    # "standardize" is the reference's (A − mean)/std of A_R − λA_C. corkit's scaling stays the
+    # default: over 5 seeds (64×64, 1 M steps, docs/base-defaults.md) the reference's raised the
+    # training cost by half (+5.6 [1.7, 9.4] an episode) at the same reward (−0.24 [−1.26, 0.79]).
+    advantage_norm: str = "reward_scale"
     max_grad_norm: float = 1.0
     multiplier_init: float = 1.0
     multiplier_lr: float = 3e-2

@@ -138,7 +138,9 @@ def test_truncation_keeps_the_final_observation_and_gae_bootstraps_from_it():
     first observation; the rollout must keep the final one as next_obs (bootstrap), read the
     step's cost from final_info, and hold no fake transition for the reset."""
     gamma = 0.9
-    algo = make("trpo", n_steps=120, gamma=gamma, gae_lambda=0.0)  # λ = 0: advantages are TD errors
+    # λ = 0: advantages are TD errors; the normaliser starts after the first update, so the
+    # critic below sees raw observations
+    algo = make("trpo", n_steps=120, gamma=gamma, gae_lambda=0.0, normalizer_start="second_iteration")
     batch, stats = rollout(algo)  # 2 envs × 60 steps, 50-step toy episodes: truncation at t = 49
     assert not batch.terminated.any()
     assert np.flatnonzero(batch.dones[:, 0]).tolist() == [49] == np.flatnonzero(batch.dones[:, 1]).tolist()

@@ -32,15 +32,23 @@ def test_starting_std_of_each_gaussian_policy(name, log_std_init):
     assert torch.allclose(std, torch.full((4, 2), math.exp(log_std_init)), rtol=0.02)
 
 
-def test_ppo_lag_stops_its_actor_epochs_at_the_references_kl_factor():
+def test_ppo_lag_stops_at_the_references_kl_factor_and_keeps_corkits_advantage_scale():
     config = algos.get("ppo-lag").Config()
-    assert (config.kl_stop_factor, config.target_kl) == (1.5, 0.01)
+    # the reference standardises A_R − λA_C: 5 seeds measured training cost +5.6 [1.7, 9.4]
+    assert (config.kl_stop_factor, config.target_kl, config.advantage_norm) == (1.5, 0.01, "reward_scale")
+
+
+@pytest.mark.parametrize("name", ["ppo-lag", "trpo", "trc", "cpo"])
+def test_the_observation_normaliser_starts_on_the_first_batch(name):
+    assert algos.get(name).Config().normalizer_start == "first_batch"
 
 
 def test_runs_written_before_resume_with_the_defaults_they_trained_with(tmp_path):
-    """A committed TRC run records log_std_init −1.0; a committed PPO-Lag run predates
-    kl_stop_factor (LEGACY_DEFAULTS: 1.0). Resumed today, both keep what they ran with."""
-    for run, key, then in (("trc-base-s1", "log_std_init", -1.0), ("ppo-lag-base-s0", "kl_stop_factor", 1.0)):
+    """A committed TRC run records log_std_init −1.0; the committed runs predate kl_stop_factor
+    and normalizer_start (LEGACY_DEFAULTS: 1.0, second_iteration). Resumed today, they keep what
+    they ran with."""
+    for run, key, then in (("trc-base-s1", "log_std_init", -1.0), ("ppo-lag-base-s0", "kl_stop_factor", 1.0),
+                           ("trc-base-s1", "normalizer_start", "second_iteration")):
         shutil.copy(RESULTS / run / "config.toml", tmp_path / "config.toml")
         config = TrainConfig.from_toml(tmp_path / "config.toml")
         resolved = algo_config(config, 0.025)
