@@ -1,8 +1,10 @@
 """pipelines/gpu/sdac_paper_scale.sh, dry run on the CPU: tiny networks and budget, every stage.
 
 The script is for a GPU machine (paper-scale 2×512 SDAC ± CoR within 10 minutes); here it runs
-with --device cpu, 16-unit networks and a 20-second training budget, which stops the runs
-long before their --steps (the budget path the GPU run relies on)."""
+with --device cpu, 16-unit networks and a 45-second training budget, which stops the runs
+long before their --steps (the budget path the GPU run relies on). The budget counts from the
+process start, imports included: at 20 s, on a 2-core machine with two trainings beside it, a run
+was killed before it wrote its config.toml."""
 
 import os
 import re
@@ -16,7 +18,7 @@ SCRIPT = Path(__file__).resolve().parents[2] / "pipelines" / "gpu" / "sdac_paper
 
 def test_the_gpu_script_runs_end_to_end_on_the_cpu_and_stops_at_its_budget(tmp_path):
     out = tmp_path / "gpu"
-    env = {**os.environ, "OUT": str(out), "DEVICE": "cpu", "SEEDS": "0", "STEPS": "100000", "BUDGET_S": "20",
+    env = {**os.environ, "OUT": str(out), "DEVICE": "cpu", "SEEDS": "0", "STEPS": "100000", "BUDGET_S": "45",
            "EPISODES": "2", "EVAL_EPISODES": "1", "CKPT_EVERY": "1", "CORKIT": f"{sys.executable} -m corkit.cli.main",
            "SET": "hidden_sizes=[16,16] n_steps=200 batch_size=400 replay_size=2000 warmup_steps=200 value_epochs=2"}
     res = subprocess.run(["bash", str(SCRIPT)], env=env, capture_output=True, text=True, timeout=600)
