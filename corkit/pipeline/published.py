@@ -120,7 +120,7 @@ class Published:
         hashes = {rel: _sha256(p) for rel, p in files.items()}
         entry = {"key": self.keys[name], "output": str(Path(output).resolve().relative_to(
             Path(self.pipe.root).resolve())), "files": hashes}
-        if self.stages.get(name) == entry and self._intact(entry):
+        if self.stages.get(name) == entry and self.intact(entry):
             return False
         for rel, src in files.items():
             dest = self.dir / rel
@@ -143,7 +143,7 @@ class Published:
             finally:
                 fcntl.flock(lock, fcntl.LOCK_UN)
 
-    def _intact(self, entry: dict[str, Any]) -> bool:
+    def intact(self, entry: dict[str, Any]) -> bool:
         return all((self.dir / rel).is_file() and _sha256(self.dir / rel) == sha
                    for rel, sha in entry.get("files", {}).items())
 
@@ -151,7 +151,7 @@ class Published:
         """The stage was published with this configuration and its files are there unchanged."""
         entry = self.stages.get(name)
         return bool(entry) and entry.get("key") == self.keys.get(name) and bool(entry.get("files")) \
-            and self._intact(entry)
+            and self.intact(entry)
 
     def fingerprint(self, name: str) -> str:
         """A restored stage's fingerprint: its portable key and published files (stable across

@@ -38,6 +38,12 @@ def _app() -> typer.Typer:
         (out / "config.toml").write_text(f'[run]\nalgo = "{algo}"\n\n[algo]\n{lines}')
         (out / "metrics.csv").write_text("iteration,ep_reward\n1,0.5\n")
 
+    @app.command("collect")
+    def collect(root: Path = typer.Option(...), dataset: str = typer.Option(...), episodes: int = typer.Option(10)):
+        CALLS.append("collect")
+        root.mkdir(parents=True, exist_ok=True)
+        (root / dataset).write_text(str(episodes))
+
     @app.command("eval")
     def evaluate(run: Path = typer.Option(...)):
         CALLS.append(f"eval {run.name}")
@@ -48,6 +54,7 @@ def _app() -> typer.Typer:
 
 def _table() -> pl.CommandTable:
     return pl.CommandTable(_app(), {"train": pl.Artefact(lambda o, a: str(o["out"]), creates=lambda o: o["out"]),
+                                    "collect": pl.Artefact(lambda o, a: str(Path(o["root"]) / o["dataset"])),
                                     "eval": pl.Artefact(lambda o, a: str(Path(o["run"]) / "eval.json"))})
 
 
@@ -63,13 +70,19 @@ algo = "trc"
 set = [{expert_set}]
 out = "${{root}}/expert"
 
+[stages.demos]
+command = "collect"
+episodes = 10
+root = "${{root}}/datasets"
+dataset = "demos"
+
 [stages.cell]
 command = "train"
 matrix = {{ seed = [0, 1] }}
 algo = "ppo-lag"
 set = [{cell_set}]
 out = "${{root}}/runs/cell-s${{seed}}"
-needs = ["expert"]
+needs = ["expert", "demos"]
 
 [stages.eval-cell]
 command = "eval"
@@ -115,13 +128,15 @@ def test_pins_of_what_the_runs_trained_with_move_every_record_and_a_new_machine_
     fresh = Published(_load(after))
     assert all(fresh.matches(n) for n in fresh.stages)
     assert rekey(_load(published), _load(after)) == []  # nothing left to move
-    # a clone on another machine restores the cells instead of training them
+    # a clone on another machine restores the expert and the cells instead of training them (the
+    # demonstrations, which publish nothing, are collected again)
     CALLS.clear()
     moved_root = _file(tmp_path, "elsewhere.toml", expert_set='"hidden_sizes=[64, 64]", "log_std_init=-1"',
                        cell_set='"hidden_sizes=[64, 64]", "kl_stop_factor=1.0"')
     moved_root.write_text(moved_root.read_text().replace(str(tmp_path / "machine"), str(tmp_path / "machine-b")))
     status = {r.name: r.status for r in pl.run(_load(moved_root), commands=_table(), targets=["eval-cell"])}
-    assert CALLS == [] and set(status.values()) == {"cached"}
+    assert CALLS == ["collect"] and {n: s for n, s in status.items() if n != "demos"} == {
+        n: "cached" for n in ["expert", "cell[seed=0]", "cell[seed=1]", "eval-cell[seed=0]", "eval-cell[seed=1]"]}
 
 
 def test_a_dry_run_reports_and_writes_nothing(published, tmp_path):
@@ -140,11 +155,20 @@ def test_a_dry_run_reports_and_writes_nothing(published, tmp_path):
      r"stage 'cell\[seed=0\]': pin kl_stop_factor=1.5 but its run trained with kl_stop_factor=1.0"),
     ({"cell_set": '"hidden_sizes=[64, 64]", "no_such=1"'},
      r"stage 'cell\[seed=0\]': pin 'no_such' is not a setting its run .* recorded"),
-    # a setting that was there before, changed
-    ({"cell_set": '"hidden_sizes=[32, 32]"'}, r"stage 'cell\[seed=0\]': set item 'hidden_sizes=\[64, 64\]' was removed"),
+    # a setting that was there before, changed to what the run did not train with
+    ({"cell_set": '"hidden_sizes=[32, 32]"'},
+     r"stage 'cell\[seed=0\]': pin hidden_sizes=\[32, 32\] but its run trained with hidden_sizes=\[64, 64\]"),
+    ({"cell_set": '"log_std_init=-1.0"'},
+     r"stage 'cell\[seed=0\]': its definition changed \(set item\(s\) hidden_sizes removed\)"),
     # an option other than the pins
     ({"expert_set": '"hidden_sizes=[64, 64]", "log_std_init=-1.0"', 'algo = "ppo-lag"': 'algo = "cpo"'},
-     r"stage 'cell\[seed=0\]': option\(s\) algo changed"),
+     r"stage 'cell\[seed=0\]': its definition changed \(option\(s\) algo\)"),
+    # a stage with no record of its own (it publishes nothing), upstream of the records
+    ({"expert_set": '"hidden_sizes=[64, 64]", "log_std_init=-1.0"', "episodes = 10": "episodes = 500"},
+     r"stage 'cell\[seed=0\]': upstream stage 'demos' changed \(option\(s\) episodes\)"),
+    # the last of two items wins, as --set reads them: the swap is a change to 2.0, not a reordering
+    ({"cell_set": '"hidden_sizes=[64, 64]", "kl_stop_factor=1.0", "kl_stop_factor=2.0"'},
+     r"stage 'cell\[seed=0\]': pin kl_stop_factor=2.0 but its run trained with kl_stop_factor=1.0"),
 ])
 def test_anything_but_a_pin_of_what_ran_is_refused_and_nothing_is_written(published, tmp_path, changes, message):
     after = _file(tmp_path, "after.toml", **changes)
@@ -152,6 +176,20 @@ def test_anything_but_a_pin_of_what_ran_is_refused_and_nothing_is_written(publis
     with pytest.raises(CorkitError, match=message):
         rekey(_load(published), _load(after))
     assert (tmp_path / "results" / "published.json").read_bytes() == text
+
+
+def test_the_same_settings_written_differently_move_without_a_check(published, tmp_path):
+    after = _file(tmp_path, "after.toml", cell_set='"hidden_sizes=[64,64]"')  # spacing only
+    moved = rekey(_load(published), _load(after))
+    assert sorted(n for n, _, _ in moved) == ["cell[seed=0]", "cell[seed=1]", "eval-cell[seed=0]", "eval-cell[seed=1]"]
+
+
+def test_a_record_whose_files_changed_is_left_as_it_is(published, tmp_path):
+    config = tmp_path / "results" / "runs" / "cell-s0" / "config.toml"
+    config.write_text(config.read_text().replace("-1.0", "-0.3"))  # no longer the file the record hashed
+    after = _file(tmp_path, "after.toml", cell_set='"hidden_sizes=[64, 64]", "log_std_init=-0.3"')
+    with pytest.raises(CorkitError, match=r"stage 'cell\[seed=1\]': pin log_std_init=-0.3"):
+        rekey(_load(published), _load(after))  # seed 0's edited file is not read; seed 1's refuses
 
 
 def test_a_record_already_stale_is_left_as_it_is(published, tmp_path):
