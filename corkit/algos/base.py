@@ -81,7 +81,10 @@ class TrustRegionConfig(OnPolicyConfig):
     # Critic steps on random 250-sample subsets, all critics in one stacked step, and
     # Fisher-vector products on every 5th state (baselines' TRPO shortcut) instead of the whole
     # batch: the critic fits and the CG solves were 80 % of a 64×64 CPO / TRC update; 1 M-step
-    # runs of TRC and CPO learn as well with them (docs/scale.md § Fast fits).
+    # runs of TRC and CPO learn as well with them (docs/scale.md § Fast fits). Issue 26 checked
+    # TRC against the reference's budget (200 whole-batch epochs, one by one; 3 seeds, 1 M steps,
+    # 64×64, docs/base-defaults.md): reward −0.63 [−3.87, 2.61], training cost −1.8 [−20.5, 16.9],
+    # at 3–4× the update time, so these stay.
     value_sample: int = 250
     stack_critics: bool = True
     fisher_subsample: int = 5       # 1: every state, as the reference code
