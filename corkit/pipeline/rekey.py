@@ -90,7 +90,7 @@ def _difference(name: str, before: Pipeline, after: Pipeline, entry: dict[str, A
     old_set, new_set = _settings(old), _settings(new)
     if removed := sorted(k for k in old_set if k not in new_set):
         return f"set item(s) {', '.join(removed)} removed"
-    pins = {k: v for k, v in new_set.items() if k not in old_set or not _equal(old_set[k], v)}
+    pins = {k: v for k, v in new_set.items() if k not in old_set or not same_setting(old_set[k], v)}
     if not pins:
         return None  # the same settings, written differently
     if entry is None:
@@ -119,15 +119,16 @@ def _check_pins(name: str, pins: dict[str, Any], entry: dict[str, Any], results:
     for key, value in pins.items():
         if key not in ran_with:
             raise CorkitError(f"stage '{name}': pin '{key}' is not a setting its run ({path}) recorded")
-        if not _equal(ran_with[key], value):
+        if not same_setting(ran_with[key], value):
             raise CorkitError(f"stage '{name}': pin {key}={value!r} but its run trained with "
                               f"{key}={ran_with[key]!r} ({path})")
 
 
-def _equal(a: Any, b: Any) -> bool:
-    """TOML-read values compared as settings: -1 and -1.0 are one value, [64, 64] one list."""
-    if isinstance(a, list) and isinstance(b, list):
-        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+def same_setting(a: Any, b: Any) -> bool:
+    """Two values of a setting compared as settings: -1 and -1.0 are one value, [64, 64] and
+    (64, 64) one list, True and 1 not."""
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(same_setting(x, y) for x, y in zip(a, b))
     numbers = (int, float)
     if isinstance(a, numbers) and isinstance(b, numbers) and not isinstance(a, bool) and not isinstance(b, bool):
         return float(a) == float(b)

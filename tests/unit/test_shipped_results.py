@@ -13,6 +13,7 @@ import pytest
 from corkit import pipeline as pl
 from corkit.cli.main import command_table
 from corkit.pipeline.published import portable_keys
+from corkit.pipeline.rekey import same_setting
 from corkit.pipeline.stage import as_list
 
 REPO = Path(__file__).resolve().parents[2]
@@ -42,16 +43,6 @@ def _rerun_settings(stage, algo: str, cost_limit: float) -> dict:
     return dataclasses.asdict(algo_config(config, cost_limit))
 
 
-def _same(a, b) -> bool:
-    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    if isinstance(a, bool) or isinstance(b, bool):
-        return a is b
-    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
-        return float(a) == float(b)
-    return a == b
-
-
 @pytest.mark.parametrize("name, cells", [("claim-table", 70), ("base-defaults", 30)])
 def test_a_rerun_of_every_published_cell_trains_with_the_settings_it_recorded(name, cells):
     """A default that moved is pinned wherever a published run trained at the old value, so a
@@ -77,7 +68,7 @@ def test_a_rerun_of_every_published_cell_trains_with_the_settings_it_recorded(na
         ran = {**legacy_defaults(algo), **recorded["algo"]}
         rerun = _rerun_settings(stage, algo, recorded["run"]["cost_limit"])
         for key in sorted(rerun.keys() | ran.keys()):
-            if key in ran and key in rerun and _same(ran[key], rerun[key]):
+            if key in ran and key in rerun and same_setting(ran[key], rerun[key]):
                 continue
             if key == "kl_stop_factor" and key in ran:
                 with open(run / "metrics.csv") as fh:
