@@ -22,11 +22,12 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fcntl
 import json
 import os
 import tempfile
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, Any, Callable, Iterator
 
 from corkit.errors import CorkitError
 
@@ -47,6 +48,37 @@ def _named(exc: OSError, path: Path) -> OSError:
 def naming(exc: OSError, path: str | os.PathLike) -> OSError:
     """``exc`` naming ``path`` when it names no file, for a writer that catches it itself."""
     return _named(exc, Path(path))
+
+
+def try_lock_file(path: Path, make_parent: Callable[[], None]) -> int | None:
+    """An exclusive, non-blocking ``flock`` on the file at ``path`` (created if absent), with
+    this process's pid written into it: the open descriptor, or None when another process holds
+    it. The lock goes with the process, so a killed holder never leaves a stale lock.
+
+    ``make_parent`` (re)creates the folder before each try. A holder may remove the lock file —
+    or its folder — as it releases: a lock on a removed file locks nothing, so only the file still
+    at the path counts, and a vanished folder is made again. Other ``OSError``s propagate."""
+    while True:
+        make_parent()
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except FileNotFoundError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return None
+        try:
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    return fd
 
 
 def fsync_dir(path: str | os.PathLike) -> None:

@@ -13,6 +13,7 @@ import shutil
 from pathlib import Path
 
 from corkit.errors import CorkitError, UnknownIdError
+from corkit.fsio import try_lock_file
 
 ENV_ROOT = "CORKIT_DATASETS"
 DEFAULT_ROOT = "datasets"
@@ -64,27 +65,8 @@ class NameLock:
         self._fd: int | None = None
 
     def try_acquire(self) -> bool:
-        while True:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                return False
-            # the holder may have removed the lock file (an aborted first write) between our
-            # open and our flock: a lock on a removed file locks nothing; take the new one
-            try:
-                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
-            except FileNotFoundError:
-                same = False
-            if same:
-                break
-            os.close(fd)
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
-        self._fd = fd
-        return True
+        self._fd = try_lock_file(self.path, lambda: self.path.parent.mkdir(parents=True, exist_ok=True))
+        return self._fd is not None
 
     def acquire(self) -> "NameLock":
         if not self.try_acquire():

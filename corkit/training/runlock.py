@@ -14,13 +14,13 @@ record is only trustworthy while no other trainer can write there, i.e. under th
 
 from __future__ import annotations
 
-import errno
 import fcntl
 import os
 import shutil
 from pathlib import Path
 
 from corkit.errors import CorkitError
+from corkit.fsio import try_lock_file
 
 LOCK_FILE = ".lock"
 
@@ -60,34 +60,13 @@ class RunLock:
             raise CorkitError(f"cannot create run folder {self.run_dir} ({reason}); choose another --out") from None
 
     def _try_lock(self) -> bool:
-        while True:
-            self._make_dir()
-            try:
-                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-            except OSError as exc:
-                if exc.errno == errno.ENOENT:  # the holder removed the folder meanwhile: again
-                    continue
-                reason = os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
-                raise CorkitError(f"cannot lock run folder {self.run_dir} ({reason}); "
-                                  f"choose another --out") from None
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                return False
-            # the holder removes the lock file as it releases: a lock on a removed file locks
-            # nothing, so only the file still at the path counts
-            try:
-                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
-            except FileNotFoundError:
-                same = False
-            if same:
-                break
-            os.close(fd)
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
-        self._fd = fd
-        return True
+        try:
+            self._fd = try_lock_file(self.path, self._make_dir)
+        except OSError as exc:
+            reason = os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
+            raise CorkitError(f"cannot lock run folder {self.run_dir} ({reason}); "
+                              f"choose another --out") from None
+        return self._fd is not None
 
     def acquire(self) -> "RunLock":
         parent = self.run_dir.parent
