@@ -175,8 +175,9 @@ class _Execution:
             return None
         if name not in self.forced and name in self.restorable:
             res.status, res.seconds, res.message = "cached", 0.0, f"from {self.pipe.results}"
-            if self.dry:
-                res.output = str(self.pipe.root / self.published.stages[name]["output"])
+            if self.dry:  # what restore() would record, so the plan reads the stages after it too
+                res.output = self.outputs[name] = str(self.pipe.root / self.published.stages[name]["output"])
+                self.prints[name] = self.published.fingerprint(name)
             else:
                 self.restore(name, key, opts)
             self.notify()

@@ -142,6 +142,23 @@ def test_a_new_machine_resumes_from_the_results_and_reruns_only_what_needs_check
     assert not (machine_b / ".pipeline" / "replaced").exists()
 
 
+def test_the_plan_on_a_new_machine_shows_restorable_stages_and_the_stages_after_them(sweep, tmp_path):
+    run(sweep)
+    CALLS.clear()
+    moved = sweep.with_name("moved.toml")
+    moved.write_text(sweep.read_text().replace(str(tmp_path / "machine-a"), str(tmp_path / "machine-b")))
+    t = _table()
+    plan = {r.name: (r.status, r.message) for r in pl.plan(pl.load(moved, commands=t), commands=t)}
+    assert CALLS == []
+    results = f"from {tmp_path / 'results'}"
+    # the evaluations read the restored run folders: cached as well, not "waits for upstream"
+    assert plan["cell[seed=0]"] == plan["eval-cell[seed=1]"] == ("cached", results)
+    assert plan["expert"] == ("pending", "never run") and plan["report"][0] == "pending"
+    status = run(sweep, root=tmp_path / "machine-b")
+    cached = lambda st: {n for n, (s, _) in st.items() if s == "cached"}  # noqa: E731
+    assert cached(plan) == cached(status) == set(plan) - {"expert", "demos", "report"}  # the plan told the truth
+
+
 def test_only_matching_configurations_and_intact_files_are_restored(sweep, tmp_path):
     run(sweep)
     shutil.rmtree(tmp_path / "machine-a")
