@@ -76,8 +76,12 @@ def try_lock_file(path: Path, make_parent: Callable[[], None]) -> int | None:
         if same:
             break
         os.close(fd)
-    os.ftruncate(fd, 0)
-    os.write(fd, f"{os.getpid()}\n".encode())
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+    except OSError:
+        os.close(fd)  # the lock goes with it
+        raise
     return fd
 
 
