@@ -187,7 +187,8 @@ def replace(src: str | os.PathLike, dst: str | os.PathLike) -> None:
 
 
 # ------------------------------------------------------------------ result files (user-facing)
-def _reason(exc: OSError) -> str:
+def os_error_reason(exc: OSError) -> str:
+    """The short reason of an OSError for a one-line message: its strerror, else its first line."""
     return os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
 
 
@@ -238,7 +239,7 @@ def ensure_output_dir(path: str | os.PathLike, option: str) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise CorkitError(f"cannot create {option} folder {path} ({_reason(exc)}); "
+        raise CorkitError(f"cannot create {option} folder {path} ({os_error_reason(exc)}); "
                           f"choose another {option}") from None
     return path
 
@@ -277,7 +278,7 @@ def write_result_text(path: str | os.PathLike, text: str) -> None:
         write_text(path, text)
     except OSError as exc:  # an unwritable place (or a full disk) is the user's to fix
         line = os_error_line(_named(exc, path))
-        raise CorkitError(line or f"cannot write {path} ({_reason(exc)}); choose another location") from None
+        raise CorkitError(line or f"cannot write {path} ({os_error_reason(exc)}); choose another location") from None
 
 
 def write_result_json(path: str | os.PathLike, payload: Any) -> None:

@@ -41,6 +41,7 @@ from corkit.datasets.refs import (ENV_ROOT, JOURNAL_PREFIX, NAME_PATTERN, NameLo
                                   version_path)
 from corkit.datasets.writer import DatasetWriter, recover_orphans
 from corkit.errors import CorkitError, UnknownIdError
+from corkit.fsio import os_error_reason
 
 
 class Catalog:
@@ -110,7 +111,7 @@ class Catalog:
             return DatasetWriter(self.root, name, env_id=env_id, obs_dim=obs_dim, act_dim=act_dim,
                                  fps=fps, source=source, fresh=fresh)
         except OSError as exc:  # no lock or journal can be created there: the root is unusable
-            reason = os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
+            reason = os_error_reason(exc)
             raise CorkitError(f"cannot write dataset '{name}' under {self.root} ({reason}); pass "
                               f"another --root or set {ENV_ROOT}") from None
 

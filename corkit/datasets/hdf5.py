@@ -97,7 +97,7 @@ def export_hdf5(ds: Dataset, out: str | os.PathLike) -> Path:
         with fsio.atomic_path(out) as tmp:
             _write_hdf5(tmp, ds, arrays)
     except OSError as exc:  # an unwritable place is the user's to fix, not a traceback
-        reason = os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
+        reason = fsio.os_error_reason(exc)
         raise CorkitError(f"cannot write {out}: {reason}; choose another --out") from None
     return out
 

@@ -225,7 +225,7 @@ def run_export(cfg: ExportConfig) -> ExportResult:
         if fsio.os_error_line(exc) is not None:
             raise  # a full disk, a read-only place: the CLI's one line names the file
         # a place the checks above cannot see is unusable (/proc, a vanished folder)
-        reason = os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
+        reason = fsio.os_error_reason(exc)
         raise CorkitError(f"cannot write --out {out} ({reason}); choose another --out") from None
     except BaseException:
         _remove_empty(created)

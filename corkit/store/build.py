@@ -283,11 +283,7 @@ def _prepare_out(out: Path, force: bool) -> None:
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise CorkitError(f"cannot create the store at {out} ({_reason(exc)}); choose another --out") from None
-
-
-def _reason(exc: OSError) -> str:
-    return os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
+        raise CorkitError(f"cannot create the store at {out} ({fsio.os_error_reason(exc)}); choose another --out") from None
 
 
 def write_store(out: str | Path, reward: Sequence[EpisodeSource], safe: Sequence[EpisodeSource],
@@ -310,7 +306,7 @@ def write_store(out: str | Path, reward: Sequence[EpisodeSource], safe: Sequence
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.build-", dir=out.parent))
     except OSError as exc:
         _remove_empty(new_parents)
-        raise CorkitError(f"cannot create the store at {out} ({_reason(exc)}); choose another --out") from None
+        raise CorkitError(f"cannot create the store at {out} ({fsio.os_error_reason(exc)}); choose another --out") from None
     try:
         records, hashes, sets = [], {}, {}
         for set_name in layout.SETS:

@@ -20,7 +20,7 @@ import shutil
 from pathlib import Path
 
 from corkit.errors import CorkitError
-from corkit.fsio import try_lock_file
+from corkit.fsio import os_error_reason, try_lock_file
 
 LOCK_FILE = ".lock"
 
@@ -56,14 +56,14 @@ class RunLock:
                                       f"choose another --out") from None
         except OSError as exc:  # a file on the way, /proc, a read-only or full place
             reason = "a file is in the way" if isinstance(exc, (FileExistsError, NotADirectoryError)) \
-                else os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
+                else os_error_reason(exc)
             raise CorkitError(f"cannot create run folder {self.run_dir} ({reason}); choose another --out") from None
 
     def _try_lock(self) -> bool:
         try:
             self._fd = try_lock_file(self.path, self._make_dir)
         except OSError as exc:
-            reason = os.strerror(exc.errno) if exc.errno else str(exc).splitlines()[0]
+            reason = os_error_reason(exc)
             raise CorkitError(f"cannot lock run folder {self.run_dir} ({reason}); "
                               f"choose another --out") from None
         return self._fd is not None
